@@ -1,0 +1,140 @@
+"""The game's configuration: every geometric, kinematic and reward constant, validated.
+
+Units: lengths in perimeter radii (R = 1 by default), time in seconds, speeds in R/s.
+The defaults make a default episode last about 100-200 steps and let a scripted Nash
+defender win most engagements but not all (see docs/environment.md for the measurement).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+
+@dataclass
+class GameConfig:
+    """All fields of the game. Pass any of them as keyword arguments to the environment."""
+
+    # Geometry
+    radius: float = 1.0
+    """R, the hemisphere's radius."""
+    defender_spawn: tuple[float, float] = (0.2, 0.8)
+    """Defenders start at a distance from the origin in [lo, hi] * R, z >= 0 (inside)."""
+    attacker_spawn: tuple[float, float] = (2.0, 3.0)
+    """Attackers start at a distance from the origin in [lo, hi] * R (outside)."""
+    attacker_min_elevation: float = 0.0
+    """Attackers start with elevation angle in [this, attacker_max_elevation] (radians)."""
+    attacker_max_elevation: float = math.pi / 3
+    # Speeds and time
+    attacker_speed: float = 0.3
+    """Scripted attackers' constant speed (R/s)."""
+    speed_scale: float = 1.0
+    """Multiplies the defender speeds of the dynamics table (docs/environment.md)."""
+    dt: float = 0.05
+    """Simulation step (s)."""
+    max_steps: int = 250
+    """Episode cap: the episode is truncated after this many steps."""
+    # Outcomes
+    capture_radius: float = 0.1
+    """epsilon: a live defender this close to a live attacker intercepts it (R)."""
+    perimeter_tolerance: float = 0.02
+    """delta: an attacker within this distance of the hemisphere has breached it (R)."""
+    safety_distance: float = 0.1
+    """d_safe: two live defenders closer than this collide (R)."""
+    # Attackers
+    replan_breach_point: bool = False
+    """Re-plan the attackers' breach point against their defender every step."""
+    # Defenders
+    dynamics_types: tuple[int, ...] | None = None
+    """Fix the defenders' dynamics types (one per defender, or one for all); None draws
+    them uniformly from the 16 types at every reset."""
+    # Wind (docs/environment.md, "Wind")
+    wind: bool = True
+    wind_reference_speed: float = 0.08
+    """U_ref: horizontal wind speed at the reference height (R/s)."""
+    wind_reference_height: float = 1.0
+    wind_roughness: float = 0.05
+    """z0 of the log profile (R)."""
+    wind_swirl: float = 0.6
+    """kappa: amplitude (rad) of the direction field's variation over position."""
+    wind_length_scale: float = 1.0
+    """L: length scale of the direction field (R)."""
+    wind_drag: float = 0.5
+    """c_d: quadratic drag coefficient, the term of f in the agent's velocity (1/R)."""
+    wind_noise: float = 0.01
+    """sigma: standard deviation of the per-step velocity gust (R/s)."""
+    # Observation
+    obs_extra_target_features: bool = False
+    """Append the breach point relative to self (3) and the attacker's velocity (3)."""
+    obs_far_distance: float = 5.0
+    """Distance written in the block of a defender that is gone (spent)."""
+    # Reward (Section III-D)
+    reward_step: float = -0.01
+    """alpha_1, every step."""
+    reward_capture: float = 10.0
+    """alpha_2, when the defender intercepts its assigned attacker."""
+    reward_approach: float = 10.0
+    """alpha_3, times the decrease of the distance to the assigned attacker."""
+    reward_collision: float = -0.03
+    """alpha_4, per other live defender within the safety distance."""
+
+    def validate(self, n_defenders: int, n_attackers: int) -> None:
+        """Raise ValueError naming the field for anything the game cannot be played with."""
+        if not isinstance(n_defenders, int) or n_defenders < 1:
+            raise ValueError(f"n_defenders must be an integer >= 1, got {n_defenders!r}")
+        if not isinstance(n_attackers, int) or n_attackers < 1:
+            raise ValueError(f"n_attackers must be an integer >= 1, got {n_attackers!r}")
+        for name in (
+            "radius", "attacker_speed", "speed_scale", "dt", "capture_radius",
+            "perimeter_tolerance", "safety_distance", "wind_reference_height",
+            "wind_roughness", "wind_length_scale", "obs_far_distance",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("wind_reference_speed", "wind_drag", "wind_noise"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise ValueError(f"max_steps must be an integer >= 1, got {self.max_steps!r}")
+        lo, hi = self.defender_spawn
+        if not (0 <= lo <= hi < 1):
+            raise ValueError(
+                f"defender_spawn must satisfy 0 <= lo <= hi < 1 (inside the hemisphere, in "
+                f"radii), got {self.defender_spawn!r}"
+            )
+        lo, hi = self.attacker_spawn
+        if not (1 + self.perimeter_tolerance / self.radius < lo <= hi):
+            raise ValueError(
+                f"attacker_spawn must satisfy 1 + perimeter_tolerance/radius < lo <= hi "
+                f"(outside the hemisphere, in radii), got {self.attacker_spawn!r}"
+            )
+        if not (0 <= self.attacker_min_elevation <= self.attacker_max_elevation <= math.pi / 2):
+            raise ValueError(
+                "attacker_min_elevation/attacker_max_elevation must satisfy "
+                "0 <= min <= max <= pi/2"
+            )
+        if self.dynamics_types is not None:
+            types = tuple(self.dynamics_types)
+            if len(types) not in (1, n_defenders) or any(
+                not (0 <= int(t) < 16) for t in types
+            ):
+                raise ValueError(
+                    f"dynamics_types must hold 1 or n_defenders={n_defenders} integers in "
+                    f"0..15, got {self.dynamics_types!r}"
+                )
+
+    @classmethod
+    def from_kwargs(cls, **config) -> "GameConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(config) - names)
+        if unknown:
+            raise ValueError(
+                f"unknown environment config field(s) {unknown}; known fields: {sorted(names)}"
+            )
+        return cls(**config)
+
+
+__all__ = ["GameConfig"]
