@@ -112,10 +112,6 @@ class PerimeterDefenseEnv(EnvBase):
         self._rng = torch.Generator(device=self.device)
         self._np_rng = np.random.default_rng()
         self._set_seed(seed)
-        # j-th other of defender i, in index order: (n, n - 1)
-        idx = torch.arange(n, device=self.device)
-        others = idx.expand(n, n)[~torch.eye(n, dtype=torch.bool, device=self.device)]
-        self._others = others.reshape(n, n - 1)
         self._make_specs()
         self._allocate(E)
 
@@ -357,6 +353,7 @@ class PerimeterDefenseEnv(EnvBase):
         d_now = da.gather(-1, self.d_target.unsqueeze(-1)).squeeze(-1)
         pair = self._pair_features()
         close = (pair["distance"] < cfg.safety_distance) & pair["live"] & live.unsqueeze(-1)
+        # pair["live"] is the others' status at the start of the step: they acted in it
         n_close = close.sum(-1)
         reward = (
             cfg.reward_step
@@ -400,47 +397,55 @@ class PerimeterDefenseEnv(EnvBase):
 
     # ------------------------------------------------------------------ observation
     def _pair_features(self) -> dict[str, torch.Tensor]:
-        """Each defender's view of the others: (E, n, n - 1) distance, relative pitch, yaw."""
-        others = self._others
-        o_pos = self.d_pos[:, others]  # (E, n, n-1, 3)
-        diff = o_pos - self.d_pos.unsqueeze(2)
-        dist = diff.norm(dim=-1)
-        yaw, pitch = direction_angles(diff)
-        o_live = ~self.d_done[:, others]
+        """Every defender's view of the others: (E, n, n - 1), the others in index order.
+
+        ``distance``, ``pitch`` and ``yaw`` relative to the viewer's heading, and ``live``,
+        whether the other is still flying. The coordinate differences are cut to the
+        off-diagonal before the trigonometry, which is most of the step's work (bench: 2
+        atan2 and 2 hypot per ordered pair).
+        """
+        x, y, z = (_off_diagonal(c.unsqueeze(1) - c.unsqueeze(2)) for c in self.d_pos.unbind(-1))
+        horizontal = torch.hypot(x, y)
         return {
-            "distance": dist,
-            "pitch": pitch - self.d_pitch.unsqueeze(-1),
-            "yaw": wrap_angle(yaw - self.d_yaw.unsqueeze(-1)),
-            "live": o_live,
+            "distance": torch.hypot(horizontal, z),
+            "yaw": wrap_angle(torch.atan2(y, x) - self.d_yaw.unsqueeze(-1)),
+            "pitch": torch.atan2(z, horizontal) - self.d_pitch.unsqueeze(-1),
+            "live": self._others_of(~self.d_done),
         }
 
+    def _others_of(self, flag: torch.Tensor) -> torch.Tensor:
+        """(E, n) per-defender flags -> (E, n, n - 1): row i holds the others' flags."""
+        n = self.n_defenders
+        return _off_diagonal(flag.unsqueeze(1).expand(-1, n, n))
+
     def _observation(self, pair: dict[str, torch.Tensor]) -> torch.Tensor:
-        E, n = self.n_envs, self.n_defenders
-        type_feat = self.d_type.float() / (N_TYPES - 1)
-        own = torch.cat(
-            (self.d_pos, self.d_yaw.unsqueeze(-1), self.d_pitch.unsqueeze(-1), self.d_vel,
-             type_feat.unsqueeze(-1)), -1,
-        )
-        far = self.cfg.obs_far_distance
-        live = pair["live"]
-        blocks = torch.stack(
-            (
-                torch.where(live, pair["distance"], far),
-                torch.where(live, pair["pitch"], 0.0),
-                torch.where(live, pair["yaw"], 0.0),
-            ),
-            -1,
-        ).reshape(E, n, OTHER_DIM * (n - 1))
+        E, n, L = self.n_envs, self.n_defenders, self.obs_layout
+        obs = torch.empty(E, n, self.obs_dim, device=self.device)
+        own = obs[..., L["self"]]
+        own[..., 0:3] = self.d_pos
+        own[..., 3] = self.d_yaw
+        own[..., 4] = self.d_pitch
+        own[..., 5:8] = self.d_vel
+        own[..., 8] = self.d_type / (N_TYPES - 1)
+        if n > 1:
+            others = obs[..., L["others"]].unflatten(-1, (n - 1, OTHER_DIM))
+            for k, name in enumerate(("distance", "pitch", "yaw")):
+                others[..., k] = pair[name]
+            if self.d_done.any():
+                gone = self._others_of(self.d_done)  # status now, after this step's outcomes
+                for k, fill in enumerate((self.cfg.obs_far_distance, 0.0, 0.0)):
+                    others[..., k].masked_fill_(gone, fill)
         to_target = self._gather_attackers(self.a_pos) - self.d_pos
         t_yaw, t_pitch = direction_angles(to_target)
-        target = torch.stack(
-            (to_target.norm(dim=-1), t_pitch - self.d_pitch, wrap_angle(t_yaw - self.d_yaw)), -1
-        )
-        parts = [own, blocks, target]
-        if self.cfg.obs_extra_target_features:
-            parts += [self._gather_attackers(self.a_breach) - self.d_pos,
-                      self._gather_attackers(self.a_vel)]
-        return torch.cat(parts, -1)
+        target = obs[..., L["target"]]
+        target[..., 0] = to_target.norm(dim=-1)
+        target[..., 1] = t_pitch - self.d_pitch
+        target[..., 2] = wrap_angle(t_yaw - self.d_yaw)
+        if "extra" in L:
+            extra = obs[..., L["extra"]]
+            extra[..., 0:3] = self._gather_attackers(self.a_breach) - self.d_pos
+            extra[..., 3:6] = self._gather_attackers(self.a_vel)
+        return obs
 
     def _state(self) -> torch.Tensor:
         E = self.n_envs
@@ -530,6 +535,14 @@ def steer_from_tensordict(params, layout, tensordict, desired, dt):
         params.paradigm[ty], params.omega_max[ty], params.alpha_max[ty], yaw, pitch, rate,
         los_yaw, los_pitch, desired, dt,
     )
+
+
+def _off_diagonal(x: torch.Tensor) -> torch.Tensor:
+    """(..., n, n) -> (..., n, n - 1): row i without its diagonal entry, others in index order."""
+    n = x.shape[-1]
+    lead = x.shape[:-2]
+    flat = x.reshape(*lead, n * n)[..., 1:]
+    return flat.reshape(*lead, n - 1, n + 1)[..., :n].reshape(*lead, n, n - 1)
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:

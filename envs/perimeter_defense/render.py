@@ -1,0 +1,99 @@
+"""A 3D picture of one rollout: ``python -m perimeter_defense.render [--n 5] [--out PATH]``.
+
+Defenders (blue, one line each, a cross where one intercepts) against attackers (red, a
+triangle where one breaches), the hemisphere as a wireframe. The defenders are scripted (the
+paper's rule-based baseline) unless a policy is passed to :func:`plot_rollout`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+
+import numpy as np
+import torch
+
+from .env import GROUP, PerimeterDefenseEnv
+from .policies import RuleBasedPolicy
+
+
+def record_rollout(env: PerimeterDefenseEnv, policy, max_steps: int | None = None) -> dict:
+    """Positions of every step of the first episode of env index 0 (batch_size must be ())."""
+    td = env.reset()
+    frames = [env.positions()]
+    for _ in range(max_steps or env.cfg.max_steps):
+        td = policy(td)
+        td = env.step(td)["next"]
+        frames.append(env.positions())
+        if td["done"].all():
+            break
+    return {
+        "defenders": torch.stack([f["defenders"] for f in frames]).cpu().numpy(),
+        "attackers": torch.stack([f["attackers"] for f in frames]).cpu().numpy(),
+        "attackers_alive": torch.stack([f["attackers_alive"] for f in frames]).cpu().numpy(),
+        "intercepted": td[GROUP, "intercepted"].squeeze(-1).cpu().numpy(),
+        "success_rate": float(td["success_rate"]),
+        "collision_rate": float(td["collision_rate"]),
+    }
+
+
+def plot_trajectories(ax, traj: dict, radius: float = 1.0, title: str | None = None) -> None:
+    """Draw a recorded rollout on a matplotlib 3D axis."""
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 36), np.linspace(0, np.pi / 2, 10))
+    ax.plot_wireframe(radius * np.cos(u) * np.cos(v), radius * np.sin(u) * np.cos(v),
+                      radius * np.sin(v), color="0.8", linewidth=0.4)
+    d, a, alive = traj["defenders"], traj["attackers"], traj["attackers_alive"]
+    for i in range(d.shape[1]):
+        ax.plot(d[:, i, 0], d[:, i, 1], d[:, i, 2], color="tab:blue", linewidth=1.2)
+        ax.scatter(*d[0, i], color="tab:blue", s=10)
+        if traj["intercepted"][i]:
+            ax.scatter(*d[-1, i], color="black", marker="x", s=40)
+    for j in range(a.shape[1]):
+        end = int(alive[:, j].argmin()) if not alive[-1, j] else len(alive) - 1
+        ax.plot(a[: end + 1, j, 0], a[: end + 1, j, 1], a[: end + 1, j, 2], color="tab:red",
+                linewidth=1.2, linestyle="--")
+        ax.scatter(*a[0, j], color="tab:red", s=10)
+        if np.linalg.norm(a[end, j]) < radius * 1.05:
+            ax.scatter(*a[end, j], color="tab:red", marker="^", s=40)
+    ax.set_xlabel("x / R")
+    ax.set_ylabel("y / R")
+    ax.set_zlabel("z / R")
+    ax.set_zlim(0, 2)
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def save_figure(fig, path: str) -> None:
+    """Write atomically: a killed run never leaves half a PNG."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=5, help="defenders (and attackers)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="docs/figures/rollout_5v5.png")
+    args = parser.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = PerimeterDefenseEnv(args.n, seed=args.seed)
+    traj = record_rollout(env, RuleBasedPolicy(env))
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    plot_trajectories(ax, traj, env.cfg.radius,
+                      f"rule-based, {args.n}v{args.n}, seed {args.seed}: success "
+                      f"{traj['success_rate']:.0%}, collisions {traj['collision_rate']:.1%}")
+    save_figure(fig, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
