@@ -45,7 +45,9 @@ class LoopEnv:
         for e in range(E):
             live = [not self.d_done[e, i] for i in range(n)]
             for i in range(n):
-                if not live[i]:
+                if not live[i]:  # done defenders are frozen
+                    self.d_vel[e, i] = 0.0
+                    self.d_rate[e, i] = 0.0
                     continue
                 t = self.table[self.d_type[e, i]]
                 a0, a1 = np.clip(action[e, i], -1, 1)

@@ -256,3 +256,26 @@ def test_bad_actions_raise_clear_errors():
     td.set((GROUP, "action"), bad)
     with pytest.raises(ValueError, match="non-finite"):
         env.step(td)
+
+
+def test_tensor_step_matches_the_plain_loop_reference():
+    """The benchmark's per-environment, per-agent loop (float64, written separately) and the
+    batched step agree on observation and reward, step after step, for every type."""
+    import numpy as np
+
+    from benchmarks.loop_env import LoopEnv
+
+    env = PerimeterDefenseEnv(6, batch_size=(4,), seed=11, wind=False)
+    env.reset()
+    loop = LoopEnv(env)
+    rng = np.random.default_rng(0)
+    for t in range(60):
+        action = rng.uniform(-1, 1, (4, 6, 2)).astype(np.float32)
+        td = TensorDict({GROUP: TensorDict({"action": torch.from_numpy(action)}, [4, 6])}, [4])
+        out = env.step(td)["next"]
+        obs, reward = loop.step(action.astype(np.float64))
+        if out["done"].any():
+            break
+        np.testing.assert_allclose(out[GROUP, "observation"].numpy(), obs, atol=2e-3)
+        np.testing.assert_allclose(out[GROUP, "reward"].squeeze(-1).numpy(), reward, atol=2e-3)
+    assert t > 30
