@@ -279,3 +279,34 @@ def test_tensor_step_matches_the_plain_loop_reference():
         np.testing.assert_allclose(out[GROUP, "observation"].numpy(), obs, atol=2e-3)
         np.testing.assert_allclose(out[GROUP, "reward"].squeeze(-1).numpy(), reward, atol=2e-3)
     assert t > 30
+
+
+def test_extra_target_features_switch():
+    env = PerimeterDefenseEnv(3, batch_size=(2,), seed=0, obs_extra_target_features=True)
+    check_env_specs(env, seed=None)
+    td = env.reset()
+    obs = td[GROUP, "observation"]
+    assert obs.shape == (2, 3, 3 * 3 + 15)
+    extra = obs[..., env.obs_layout["extra"]]
+    own = obs[..., 0:3]
+    assert torch.allclose(extra[..., 0:3], td[GROUP, "breach_point"] - own, atol=1e-6)
+    assert torch.allclose(extra[..., 3:6].norm(dim=-1), torch.full((2, 3), env.cfg.attacker_speed))
+
+
+def test_attackers_ignore_the_wind_and_replanning_moves_the_breach_point():
+    def attackers(**kw):
+        env = PerimeterDefenseEnv(3, batch_size=(2,), seed=4, **kw)
+        td = env.reset()
+        out = []
+        for _ in range(15):
+            td.set((GROUP, "action"), torch.zeros(2, 3, 2))
+            td = env.step(td)["next"]
+            out.append(env.positions()["attackers"])
+        return torch.stack(out), td
+
+    calm, _ = attackers(wind=False)
+    windy, _ = attackers(wind=True, wind_reference_speed=0.5)
+    assert torch.equal(calm, windy)
+    _, fixed = attackers(replan_breach_point=False)
+    _, replanned = attackers(replan_breach_point=True)
+    assert not torch.allclose(fixed[GROUP, "breach_point"], replanned[GROUP, "breach_point"])
