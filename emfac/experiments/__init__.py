@@ -1,0 +1,79 @@
+"""Section V of the paper as commands: ``emfac experiment <name> [key=value ...]``.
+
+Every experiment writes into ``reports/<name>/`` a PNG (or several), the raw numbers as CSV and
+a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is an error):
+
+- ``budget``: ``smoke`` (seconds, used by the tests), ``local`` (fits a 2-core machine, about
+  an hour at most), ``paper`` (the paper's scales and seeds, for a bigger machine);
+- ``launcher``: ``local`` (a process pool sized to the machine) or ``ray``; ``workers``;
+- ``out``: the output folder (default ``reports/<name>``);
+- the experiment's own keys (see each experiment's ``DEFAULTS``).
+
+Training runs are jobs cached under ``<out>/jobs/``: an interrupted experiment resumes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import yaml
+from omegaconf import OmegaConf
+
+from emfac.registry import Registry
+
+EXPERIMENTS = Registry("experiment")
+BUDGETS = ("smoke", "local", "paper")
+COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "seed": 0}
+
+
+class ExperimentError(ValueError):
+    pass
+
+
+def experiment(name: str, defaults: dict | None = None) -> Callable:
+    """Register ``fn(cfg, out: Path) -> None`` under ``name`` with its config ``defaults``."""
+
+    def deco(fn):
+        fn.defaults = {**COMMON, **(defaults or {})}
+        EXPERIMENTS.register(name)(fn)
+        return fn
+
+    return deco
+
+
+def make_config(name: str, overrides: Sequence[str] = ()):
+    _load_all()
+    if name not in EXPERIMENTS:
+        raise ExperimentError(
+            f"unknown experiment {name!r}; known: {', '.join(sorted(EXPERIMENTS))}"
+        )
+    cfg = OmegaConf.create(EXPERIMENTS[name].defaults)
+    OmegaConf.set_struct(cfg, True)
+    for item in overrides:
+        if "=" not in item:
+            raise ExperimentError(f"override {item!r} is not key=value")
+        key, value = item.split("=", 1)
+        try:
+            OmegaConf.update(cfg, key, yaml.safe_load(value) if value else None, merge=False)
+        except Exception as e:  # omegaconf raises its own ConfigAttributeError / KeyError
+            raise ExperimentError(
+                f"experiment {name!r} has no key {key!r}; known: {', '.join(cfg.keys())}"
+            ) from e
+    value = OmegaConf.to_container(cfg, resolve=True)
+    if value["budget"] not in BUDGETS:
+        raise ExperimentError(f"budget must be one of {BUDGETS}, got {value['budget']!r}")
+    cfg.out = cfg.out or str(Path("reports") / name)
+    return cfg
+
+
+def run_experiment(name: str, overrides: Sequence[str] = ()) -> Path:
+    cfg = make_config(name, overrides)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    EXPERIMENTS[name](cfg, out)
+    return out
+
+
+def _load_all() -> None:
+    from . import learning, nash_experiments  # noqa: F401  (they register themselves)

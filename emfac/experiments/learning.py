@@ -1,0 +1,252 @@
+"""The learning experiments of Section V-B: curves, rates, sensitivity, ablation, run time.
+
+They are grids of training jobs (algorithm x scale x seed x setting) over the recipes, with
+their budgets below; results are the runs' own ``summary.json`` and ``metrics.csv``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from . import experiment
+from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
+from .runner import Job, run_jobs
+
+PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
+               "emfac"]
+ABLATION_ALGOS = ["emfac", "emfac_wo_att_s", "emfac_wo_att_a", "emfac_wo_att_as", "emfac_wo_emf",
+                  "mtmfac"]
+
+# What each budget trains: scales, seeds, frames per run and the overrides that make it fit.
+_SMOKE = ["env.num_envs=2", "trainer.frames_per_batch=64", "trainer.init_random_frames=64",
+          "trainer.learning_starts=64", "trainer.updates_per_batch=2", "trainer.batch_size=32",
+          "eval.episodes=2", "eval.num_envs=2", "eval.every_frames=0",
+          "checkpoint.every_frames=0", "logger.every_frames=64", "env.kwargs.max_steps=40"]
+BUDGETS = {
+    "smoke": dict(scales=[2], seeds=[0], frames=192, overrides=_SMOKE, big_scale=3),
+    "local": dict(scales=[5, 10], seeds=[0, 1, 2], frames=60_000, overrides=[], big_scale=10),
+    "paper": dict(scales=[10, 20, 30, 50], seeds=[0, 1, 2, 3, 4], frames=1_000_000,
+                  overrides=[], big_scale=20),
+}
+
+
+def available(algos):
+    from emfac.recipes import algorithms
+
+    have = set(algorithms())
+    return [a for a in algos if a in have]
+
+
+def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
+    b = BUDGETS[budget]
+    overrides = (*b["overrides"], f"trainer.total_frames={b['frames']}", f"seed={seed}", *extra)
+    digest = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8]
+    return Job(key=f"{algo}_{scale}v{scale}-s{seed}-{digest}", recipe=f"{algo}_{scale}v{scale}",
+               overrides=overrides,
+               tags={"algo": algo, "scale": scale, "seed": seed, "setting": tag or ""})
+
+
+def _run(cfg, jobs, out):
+    return run_jobs(jobs, out, launcher=cfg.launcher, workers=cfg.workers)
+
+
+def _final_rows(results):
+    keys = ("success_rate", "collision_rate", "test_reward", "wall_time_s", "frames")
+    return [{**r["tags"], **{k: r.get(k) for k in keys}} for r in results]
+
+
+def _aggregate(rows, by=("algo", "scale", "setting")):
+    groups = defaultdict(list)
+    for r in rows:
+        groups[tuple(r[k] for k in by)].append(r)
+    out = []
+    for key, rs in groups.items():
+        row = dict(zip(by, key))
+        row["seeds"] = len(rs)
+        for m in ("test_reward", "success_rate", "collision_rate", "wall_time_s"):
+            v = np.array([r[m] for r in rs if r[m] is not None], dtype=float)
+            row[f"{m}_mean"] = float(v.mean()) if v.size else float("nan")
+            row[f"{m}_std"] = float(v.std()) if v.size else float("nan")
+        out.append(row)
+    return out
+
+
+def _curve_rows(results):
+    rows = []
+    for r in results:
+        for c in r["curve"]:
+            if c.get("eval_test_reward") is not None:
+                rows.append({**r["tags"], "frames": c["frames"],
+                             "eval_test_reward": c["eval_test_reward"],
+                             "eval_success_rate": c["eval_success_rate"],
+                             "eval_collision_rate": c["eval_collision_rate"]})
+    return rows
+
+
+def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test reward"):
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(scales), figsize=(4.2 * len(scales), 3.3), squeeze=False)
+    for ax, scale in zip(axes[0], scales):
+        by_algo = defaultdict(lambda: defaultdict(list))
+        for c in curves:
+            if c["scale"] == scale:
+                by_algo[c["algo"]][c["frames"]].append(c[metric])
+        for algo, pts in sorted(by_algo.items()):
+            f = np.array(sorted(pts))
+            m = np.array([np.mean(pts[x]) for x in f])
+            s = np.array([np.std(pts[x]) for x in f])
+            ax.plot(f, m, label=algo)
+            ax.fill_between(f, m - s, m + s, alpha=0.2)
+        ax.set_title(f"{scale}v{scale}")
+        ax.set_xlabel("frames")
+        ax.set_ylabel(ylabel)
+    axes[0][-1].legend(fontsize=7)
+    save_png(fig, path)
+
+
+def _summary(title, cfg, table_rows, columns, note=""):
+    return (f"# {title}\n\nBudget `{cfg.budget}`; command: `emfac experiment` with "
+            f"`budget={cfg.budget}`.\n\n{note}\n\n" + markdown_table(table_rows, columns))
+
+
+_COLS = ["algo", "scale", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
+         "success_rate_std", "collision_rate_mean", "collision_rate_std"]
+
+
+def _grid(cfg, out, algos):
+    b = BUDGETS[cfg.budget]
+    jobs = [job(a, s, seed, cfg.budget) for s in b["scales"] for a in available(algos)
+            for seed in b["seeds"]]
+    return b, _run(cfg, jobs, out)
+
+
+@experiment("main_results", {"algos": PAPER_ALGOS})
+def main_results(cfg, out: Path) -> None:
+    """Learning curves (evaluation test reward) of every algorithm at every scale."""
+    b, results = _grid(cfg, out, list(cfg.algos))
+    curves = _curve_rows(results)
+    write_csv(out / "curves.csv", curves)
+    final = _aggregate(_final_rows(results))
+    write_csv(out / "final.csv", final)
+    _plot_curves(curves, b["scales"], out / "learning_curves.png")
+    write_markdown(out / "summary.md", _summary("Learning curves", cfg, final, _COLS,
+                                                "![curves](learning_curves.png)"))
+
+
+@experiment("rates", {"algos": PAPER_ALGOS})
+def rates(cfg, out: Path) -> None:
+    """Success and collision rates at the end of training, per algorithm and scale."""
+    b, results = _grid(cfg, out, list(cfg.algos))
+    final = _aggregate(_final_rows(results))
+    write_csv(out / "rates.csv", final)
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.3))
+    algos = sorted({r["algo"] for r in final})
+    width = 0.8 / max(1, len(algos))
+    for k, (metric, ax) in enumerate(zip(("success_rate", "collision_rate"), axes)):
+        for i, algo in enumerate(algos):
+            rows = sorted((r for r in final if r["algo"] == algo), key=lambda r: r["scale"])
+            x = np.arange(len(rows)) + i * width
+            ax.bar(x, [r[f"{metric}_mean"] for r in rows], width,
+                   yerr=[r[f"{metric}_std"] for r in rows], label=algo)
+        ax.set_xticks(np.arange(len(b["scales"])) + 0.4 - width / 2,
+                      [f"{s}v{s}" for s in b["scales"]])
+        ax.set_title(metric.replace("_", " "))
+    axes[1].legend(fontsize=7)
+    save_png(fig, out / "rates.png")
+    write_markdown(out / "summary.md", _summary("Success and collision rates", cfg, final, _COLS,
+                                                "![rates](rates.png)"))
+
+
+@experiment("runtime", {"algos": PAPER_ALGOS})
+def runtime(cfg, out: Path) -> None:
+    """Wall time per algorithm and scale (seconds per 1000 frames, training included)."""
+    b, results = _grid(cfg, out, list(cfg.algos))
+    rows = [{**r["tags"], "wall_time_s": r["wall_time_s"], "frames": r["frames"],
+             "s_per_kframe": 1000 * r["wall_time_s"] / max(1, r["frames"])} for r in results]
+    write_csv(out / "runtime.csv", rows)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.3))
+    for algo in sorted({r["algo"] for r in rows}):
+        pts = defaultdict(list)
+        for r in rows:
+            if r["algo"] == algo:
+                pts[r["scale"]].append(r["s_per_kframe"])
+        xs = sorted(pts)
+        ax.plot(xs, [np.mean(pts[x]) for x in xs], marker="o", label=algo)
+    ax.set_xlabel("defenders per side")
+    ax.set_ylabel("wall seconds per 1000 frames")
+    ax.legend(fontsize=7)
+    save_png(fig, out / "runtime.png")
+    agg = _aggregate([{**r, "test_reward": None, "success_rate": None, "collision_rate": None}
+                      for r in rows])
+    write_markdown(out / "summary.md", _summary(
+        "Run time", cfg, agg, ["algo", "scale", "seeds", "wall_time_s_mean", "wall_time_s_std"],
+        f"Each run trains {b['frames']} frames. ![runtime](runtime.png)"))
+
+
+def _settings_experiment(cfg, out, title, settings, xlabel, fname):
+    b = BUDGETS[cfg.budget]
+    scale = b["big_scale"]
+    jobs = [job("emfac", scale, seed, cfg.budget, extra=ov, tag=str(x))
+            for x, ov in settings for seed in b["seeds"]]
+    results = _run(cfg, jobs, out)
+    final = _aggregate(_final_rows(results))
+    write_csv(out / f"{fname}.csv", final)
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.1))
+    xs = [str(x) for x, _ in settings]
+    for ax, metric in zip(axes, ("test_reward", "success_rate", "collision_rate")):
+        rows = {r["setting"]: r for r in final}
+        ax.errorbar(range(len(xs)), [rows[x][f"{metric}_mean"] for x in xs],
+                    yerr=[rows[x][f"{metric}_std"] for x in xs], marker="o", capsize=3)
+        ax.set_xticks(range(len(xs)), xs)
+        ax.set_xlabel(xlabel)
+        ax.set_title(metric.replace("_", " "))
+    save_png(fig, out / f"{fname}.png")
+    return final
+
+
+@experiment("sensitivity", {"dims": [2, 4, 6, 8, 10, 12],
+                            "rates": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]})
+def sensitivity(cfg, out: Path) -> None:
+    """EMFAC's sensitivity to the high-level action dimension (k = 0.3) and to k (dim 4)."""
+    dims = list(cfg.dims) if cfg.budget != "smoke" else [2, 4]
+    ks = list(cfg.rates) if cfg.budget != "smoke" else [0.0, 0.3]
+    a = _settings_experiment(cfg, out, "dim", [
+        (d, (f"algo.high_action_dim={d}", "algo.attention_rate=0.3")) for d in dims],
+        "high-level action dimension", "high_level_dim")
+    b = _settings_experiment(cfg, out, "k", [
+        (k, ("algo.high_action_dim=4", f"algo.attention_rate={k}")) for k in ks],
+        "attention rate k", "attention_rate")
+    cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
+            "collision_rate_mean"]
+    write_markdown(out / "summary.md",
+                   _summary("Sensitivity: high-level dimension", cfg, a, cols,
+                            "![dim](high_level_dim.png) ![k](attention_rate.png)")
+                   + "\n## Attention rate k\n\n" + markdown_table(b, cols))
+
+
+@experiment("ablation", {"algos": ABLATION_ALGOS})
+def ablation(cfg, out: Path) -> None:
+    """EMFAC and its ablations (and MTMFAC) at the big scale: the paper's ablation table."""
+    b = BUDGETS[cfg.budget]
+    scale = b["big_scale"]
+    jobs = [job(a, scale, seed, cfg.budget) for a in available(list(cfg.algos))
+            for seed in b["seeds"]]
+    results = _run(cfg, jobs, out)
+    final = _aggregate(_final_rows(results))
+    write_csv(out / "ablation.csv", final)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.3))
+    ax.bar([r["algo"] for r in final], [r["test_reward_mean"] for r in final],
+           yerr=[r["test_reward_std"] for r in final])
+    ax.set_ylabel("converged test reward")
+    ax.tick_params(axis="x", rotation=30)
+    save_png(fig, out / "ablation.png")
+    write_markdown(out / "summary.md", _summary(f"Ablation at {scale}v{scale}", cfg, final,
+                                                _COLS, "![ablation](ablation.png)"))
