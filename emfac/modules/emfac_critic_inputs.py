@@ -1,0 +1,202 @@
+"""EMFAC critic-input builders and the per-run container of the representation modules.
+
+One :class:`EMFACComponents` is created per run (``EMFACComponents.get_or_create(info, cfg)``
+stores it in the trainer's ``info`` dict under ``"emfac"``) and is shared by
+
+* the critic-input builder (registered in ``CRITIC_INPUTS``), which *reads* E_a and f_att
+  without registering their parameters (so ``TD3Loss`` does not copy them into the critic's
+  functional parameters, and the critic optimiser never sees them), and
+* the representation loss (``AUX_LOSSES["emfac_representation"]``,
+  ``emfac/losses/representation.py``), which *trains* E_a, D_s, f_att and D_R with its own
+  optimiser and freezes them after ``freeze_after`` updates.
+
+Every builder writes ``("defenders", "critic_input")`` = ``[s_i or s_hat_i, a_hat_i, ma_i]``
+of shape ``(*B, n, obs_dim + 2 h)`` (h = ``high_action_dim``):
+
+| name              | observation part          | own  | mean high-level action          |
+|-------------------|---------------------------|------|---------------------------------|
+| `emfac`           | s_hat_i (top-k weighted)  | a_hat_i | sum_j w'_ij a_hat_j (top-k)  |
+| `emfac_wo_att_s`  | s_i (full observation)    | a_hat_i | sum_j w'_ij a_hat_j (top-k)  |
+| `emfac_wo_att_a`  | s_hat_i (top-k weighted)  | a_hat_i | (1/N_i) sum_{j in N(i)} a_hat_j |
+| `emfac_wo_att_as` | s_i (full observation)    | a_hat_i | (1/N_i) sum_{j in N(i)} a_hat_j |
+
+The builders read only ``("defenders", "observation")`` and ``("defenders", "action")``
+(the joint action, ``(*B, n, 2)``); the dynamics type is read back from the observation
+(index 8 = type / 15), so the next-step call inside ``TD3Loss`` (next observation, target
+actor's action) needs nothing the replay buffer does not store.
+
+Gradients: f_att runs under ``no_grad``. E_a runs with *detached parameters*: the critic's
+loss never reaches E_a's weights, but the actor's loss still differentiates through
+a_hat_i = E_a(pi_i(o_i), type_i) (detaching E_a's *output* would cut the policy gradient).
+With ``detach_mean_action`` (default), ma_i carries no gradient to the neighbours' actors.
+"""
+from __future__ import annotations
+
+import torch
+from omegaconf import OmegaConf
+from torch import nn
+
+from emfac.modules.attention import AgentAttention, RewardDecoder, _SharedRef, topk_softmax
+from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
+from emfac.modules.high_level_action import (
+    HighLevelActionEncoder,
+    Neighbourhood,
+    StateDecoder,
+    mean_over_neighbours,
+    types_from_obs,
+)
+from emfac.registry import CRITIC_INPUTS
+
+# algo.emfac.* keys and their defaults (the paper's table where it has a value)
+DEFAULTS = {
+    "high_action_dim": 4,          # the paper: 4
+    "attention_rate": 0.3,         # k, the paper: 0.3; count = floor(k (n-1)), see min_keep
+    "min_keep": 1,                 # keep at least this many neighbours when k > 0
+    "neighbour_radius": None,      # None: all other live defenders; float: distance <= radius
+    "divide_by_count": False,      # True: ma_i = (1/N_i) sum_j w'_ij a_hat_j (paper, literal)
+    "detach_mean_action": True,    # ma_i gives no gradient to the neighbours' actors
+    "type_encoding": "onehot",     # onehot | embedding
+    "encoder_hidden": [128, 128],  # E_a
+    "decoder_hidden": [128, 128],  # D_s and D_R
+    "attention_hidden": [32],      # f_att's scorer: runs on n (n-1) pairs per sample, keep it small
+    "decoder_own_action": False,   # D_s also sees the own high-level action (not in the paper)
+    "lr": 1e-3,                    # the representation optimiser (Adam)
+    "freeze_after": 5000,          # representation updates before E_a, f_att are frozen; None: never
+    "every": 1,                    # one representation update every `every` RL updates
+    "huber_delta": 1.0,
+}
+
+
+def emfac_config(cfg) -> dict:
+    """``DEFAULTS`` updated with ``cfg.algo.emfac`` (when the recipe has that section)."""
+    out = dict(DEFAULTS)
+    if cfg is None:
+        return out
+    sec = OmegaConf.select(cfg, "algo.emfac", default=None) if OmegaConf.is_config(cfg) else (
+        cfg.get("algo", {}).get("emfac") if isinstance(cfg, dict) else None)
+    if sec is not None:
+        sec = OmegaConf.to_container(sec, resolve=True) if OmegaConf.is_config(sec) else dict(sec)
+        unknown = set(sec) - set(DEFAULTS)
+        if unknown:
+            raise KeyError(f"unknown algo.emfac keys {sorted(unknown)}; known: {sorted(DEFAULTS)}")
+        out.update(sec)
+    return out
+
+
+def _far_distance(info: dict) -> float:
+    env = info.get("env")
+    return float(getattr(getattr(env, "cfg", None), "obs_far_distance", 5.0))
+
+
+class EMFACComponents(nn.Module):
+    """E_a, D_s, f_att, D_R and the neighbourhood of one run (shared by builder and loss)."""
+
+    def __init__(self, n_agents: int, obs_dim: int, action_dim: int = 2, layout: dict | None = None,
+                 far_distance: float = 5.0, **options):
+        super().__init__()
+        o = dict(DEFAULTS)
+        unknown = set(options) - set(DEFAULTS)
+        if unknown:
+            raise KeyError(f"unknown EMFAC options {sorted(unknown)}")
+        o.update(options)
+        self.options = o
+        self.n_agents, self.obs_dim, self.action_dim = n_agents, obs_dim, action_dim
+        h = self.high_action_dim = int(o["high_action_dim"])
+        self.neighbourhood = Neighbourhood(n_agents, layout, o["neighbour_radius"], far_distance)
+        self.encoder = HighLevelActionEncoder(action_dim, h, hidden=o["encoder_hidden"],
+                                              type_encoding=o["type_encoding"])
+        self.state_decoder = StateDecoder(obs_dim, h, o["decoder_hidden"],
+                                          own_action_dim=h if o["decoder_own_action"] else 0)
+        self.attention = AgentAttention(self.neighbourhood, obs_dim, o["attention_hidden"])
+        self.reward_decoder = RewardDecoder(obs_dim, action_dim, o["decoder_hidden"])
+        self.uses_attention = False  # set by a builder that weights by attention
+
+    @classmethod
+    def from_info(cls, info: dict, cfg=None) -> EMFACComponents:
+        o = emfac_config(cfg)
+        return cls(info["n_agents"], info["obs_dim"], info["action_dim"], info.get("obs_layout"),
+                   _far_distance(info), **o)
+
+    @staticmethod
+    def get_or_create(info: dict, cfg=None) -> EMFACComponents:
+        if info.get("emfac") is None:
+            info["emfac"] = EMFACComponents.from_info(info, cfg)
+        return info["emfac"]
+
+    @property
+    def layout(self) -> dict:
+        return self.neighbourhood.layout
+
+    def types(self, obs: torch.Tensor) -> torch.Tensor:
+        return types_from_obs(obs, self.layout)
+
+    @torch.no_grad()
+    def topk_weights(self, obs: torch.Tensor) -> torch.Tensor:
+        """w'_i ``(*B, n, n-1)`` for the critic: f_att's scores, top-k, softmax (no grad)."""
+        return topk_softmax(self.attention.scores(obs), float(self.options["attention_rate"]),
+                            self.neighbourhood.mask(obs), int(self.options["min_keep"]))
+
+    def critic_input(self, obs: torch.Tensor, action: torch.Tensor, weighted_obs: bool,
+                     weighted_mean: bool) -> torch.Tensor:
+        o = self.options
+        a_hat = self.encoder.encode_detached(action, self.types(obs))  # (*B, n, h)
+        mask = self.neighbourhood.mask(obs)
+        w = self.topk_weights(obs) if (weighted_obs or weighted_mean) else None
+        s = self.neighbourhood.weight_observation(obs, w) if weighted_obs else obs
+        src = a_hat.detach() if o["detach_mean_action"] else a_hat
+        if weighted_mean:
+            ma = mean_over_neighbours(src, w, mask, bool(o["divide_by_count"]))
+        else:
+            ma = mean_over_neighbours(src, None, mask)
+        return torch.cat([s, a_hat, ma], -1)
+
+
+class EMFACCriticInput(CriticInputBuilder):
+    """[s_i or s_hat_i, a_hat_i, ma_i] for the per-agent critic MLP; out_dim = obs_dim + 2 h.
+
+    Holds the shared :class:`EMFACComponents` by reference (not as a submodule): its
+    parameters are not part of the critic.
+    """
+
+    def __init__(self, components: EMFACComponents, weighted_obs: bool, weighted_mean: bool):
+        super().__init__()
+        self.in_keys = [OBS, ACTION]
+        self._ref = _SharedRef(components)
+        self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
+        self.out_dim = components.obs_dim + 2 * components.high_action_dim
+        if weighted_obs or weighted_mean:
+            components.uses_attention = True
+
+    @property
+    def components(self) -> EMFACComponents:
+        return self._ref.obj
+
+    def build(self, td):
+        return self.components.critic_input(td.get(OBS), td.get(ACTION), self.weighted_obs,
+                                            self.weighted_mean)
+
+
+VARIANTS = {
+    "emfac": (True, True),
+    "emfac_wo_att_s": (False, True),
+    "emfac_wo_att_a": (True, False),
+    "emfac_wo_att_as": (False, False),
+}
+
+
+def make_builder(name: str, info: dict, cfg=None) -> EMFACCriticInput:
+    ws, wa = VARIANTS[name]
+    return EMFACCriticInput(EMFACComponents.get_or_create(info, cfg), ws, wa)
+
+
+for _name in VARIANTS:
+    CRITIC_INPUTS.register(_name)(lambda info, cfg, _n=_name: make_builder(_n, info, cfg))
+
+__all__ = [
+    "DEFAULTS",
+    "VARIANTS",
+    "EMFACComponents",
+    "EMFACCriticInput",
+    "emfac_config",
+    "make_builder",
+]

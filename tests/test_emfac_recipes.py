@@ -1,0 +1,95 @@
+"""The four EMFAC recipes end to end through the trainer (a few hundred frames each)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from test_trainer_common import TINY, game  # noqa: F401
+
+# until emfac/modules/__init__.py and emfac/losses/__init__.py import these (see docs/emfac.md,
+# "Integration"), register the EMFAC builders and the representation loss here
+import emfac.losses.representation
+import emfac.modules.emfac_critic_inputs  # noqa: F401
+from emfac.recipes import compose
+from emfac.trainer import resume_run, start_run
+
+EMFAC = ["emfac", "emfac_wo_att_s", "emfac_wo_att_a", "emfac_wo_att_as"]
+FAST = TINY + ["trainer.total_frames=256", "trainer.num_threads=1"]
+
+
+@pytest.mark.parametrize("algo", EMFAC)
+@pytest.mark.parametrize("n", [2, 5, 10, 50])
+def test_recipe_resolves_with_paper_settings(algo, n):
+    cfg = compose(f"{algo}_{n}v{n}")
+    assert cfg.algo.critic_input == algo and cfg.algo.loss == "td3"
+    assert list(cfg.algo.aux_losses) == ["emfac_representation"]
+    assert list(cfg.algo.hidden) == [128, 128]
+    from emfac.modules.emfac_critic_inputs import emfac_config
+
+    o = emfac_config(cfg)
+    assert (o["high_action_dim"], o["attention_rate"]) == (4, 0.3)
+
+
+@pytest.mark.parametrize("n", [2, 5])
+@pytest.mark.parametrize("algo", EMFAC)
+def test_emfac_recipe_end_to_end(algo, n):
+    trainer = start_run(compose(f"{algo}_{n}v{n}", FAST))
+    comps = trainer.info["emfac"]
+    before = {k: v.clone() for k, v in comps.encoder.state_dict().items()}
+    summary = trainer.train()
+    on_disk = json.loads((trainer.run_dir / "summary.json").read_text())
+    assert on_disk["frames"] == 256 and on_disk["updates"] > 0
+    assert 0 <= on_disk["success_rate"] <= 1 and summary["frames"] == 256
+    (aux,) = trainer.aux_losses
+    builder = trainer.qvalue[0]
+    assert builder.components is comps and aux.components is comps  # one shared container
+    assert aux.steps == trainer.updates  # one representation step per RL update
+    assert aux.train_attention == (algo != "emfac_wo_att_as")
+    assert any(not torch.equal(before[k], v) for k, v in comps.encoder.state_dict().items())
+    own = {id(p) for p in comps.parameters()}
+    assert not own & {id(p) for p in trainer.loss.module.parameters()}
+
+
+def test_resume_restores_the_representation_modules():
+    """Needs the trainer to checkpoint its aux losses (docs/emfac.md, "Integration")."""
+    trainer = start_run(compose("emfac_2v2", FAST + ["run.id=r"]))
+    if "aux_losses" not in trainer.state_dict():
+        pytest.xfail("Trainer.state_dict/load_checkpoint do not save aux_losses yet")
+    trainer.train()
+    ref = {k: v.clone() for k, v in trainer.info["emfac"].state_dict().items()}
+    steps = trainer.aux_losses[0].steps
+    again = resume_run(trainer.run_dir)
+    again.load_checkpoint()
+    assert again.aux_losses[0].steps == steps
+    for k, v in again.info["emfac"].state_dict().items():
+        assert torch.equal(v, ref[k])
+
+
+def test_base_yaml_block_for_the_lead(tmp_path, monkeypatch):
+    """The `algo.emfac` block of docs/emfac.md, pasted under `algo:` in a copy of base.yaml,
+    makes every EMFAC setting a recipe key (overrides reach the modules)."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    from emfac.modules.emfac_critic_inputs import DEFAULTS, emfac_config
+
+    root = Path(__file__).resolve().parent.parent
+    doc = (root / "docs" / "emfac.md").read_text()
+    block = re.search(r"```yaml\n(.*?)```", doc, re.DOTALL).group(1)
+    block = "\n".join(line.removeprefix("   ") for line in block.splitlines())
+    rec = tmp_path / "recipes"
+    shutil.copytree(root / "recipes", rec)
+    base = (rec / "base.yaml").read_text()
+    if "\n  emfac:" not in base:
+        base = base.replace("\nalgo:\n", "\nalgo:\n" + block + "\n", 1)
+        (rec / "base.yaml").write_text(base)
+    monkeypatch.setenv("EMFAC_RECIPES", str(rec))
+    cfg = compose("emfac_5v5", ["algo.emfac.attention_rate=0.5", "algo.emfac.freeze_after=7"])
+    o = emfac_config(cfg)
+    assert set(cfg.algo.emfac) == set(DEFAULTS)
+    assert o["attention_rate"] == 0.5 and o["freeze_after"] == 7 and o["high_action_dim"] == 4
+    trainer = start_run(compose("emfac_2v2", FAST + ["algo.emfac.freeze_after=3"]))
+    trainer.train()
+    assert trainer.aux_losses[0].steps == 3 and trainer.aux_losses[0].frozen
