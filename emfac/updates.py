@@ -1,0 +1,351 @@
+"""Actor update rules beyond the trainer's ``simultaneous`` one: HADDPG / HATD3's sequential
+heterogeneous-agent update (Zhong et al., JMLR 2024; HARL's ``OffPolicyHARunner.train``).
+
+``SequentialActorUpdate`` (``algo.actor_update: sequential``; ``sequential_fixed`` for the
+fixed order 0..n-1, HARL's ``fixed_order: True``) replaces the trainer's one joint actor step by
+n steps, one per defender, in a fresh random permutation at every actor update:
+
+1. ``a = pi(o)`` for all agents with the current actors, one batched call, no grad;
+2. for ``k`` in the permutation: ``a[k] = pi_k(o_k)`` with grad (agent k's slice of the stacked
+   actor only); ``L_k = -mean Q_k(s, a)`` where ``a`` holds the *new* actions of the agents
+   updated earlier in this round and the current ones of the others (never the buffer's);
+   one Adam step on agent k's parameters only; ``a[k] = pi_k(o_k)`` again with the updated
+   actor (no grad), for the agents that follow.
+
+Everything else (critic step, TD3's target smoothing per agent, policy delay, soft updates in
+the delayed step) is the trainer's and the loss's, so this file is the whole difference from
+MADDPG/MATD3.
+
+Per-agent optimiser: the actors are stacked (one tensor per layer, agent on dim 0). The rule
+replaces the trainer's Adam by :class:`SlicewiseAdam`, whose ``step(agent=k)`` updates only
+slice k of every parameter and of its moments, with one step counter per agent: exactly n
+independent ``torch.optim.Adam`` (HARL's one optimiser per actor), while the joint Adam would
+decay every agent's moments at every agent's step. It is an ``Optimizer``, so the trainer's
+checkpoint (``actor_opt.state_dict()``) carries it.
+
+Cost: each agent step evaluates agent k's actor slice only and agent k's critic only (Q_k's
+slice of a per-agent critic, or the one team critic with its state part computed once per
+round); still n small forward/backward passes and n optimiser steps: measured 2.5-4x the
+simultaneous update on the same critic at 10-50 per side (docs/algorithms.md).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchrl.objectives import ValueEstimators
+
+from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
+from emfac.modules.mlp import ACTIVATIONS, PerAgentLinear, PerAgentMLP
+from emfac.registry import ACTOR_UPDATES, LOSSES
+
+
+# -- slice-wise Adam ----------------------------------------------------------------------
+class SlicewiseAdam(torch.optim.Optimizer):
+    """Adam over stacked per-agent parameters (agent on dim 0), one optimiser per slice.
+
+    ``step(agent=k)`` reads ``p.grad[k]`` and updates ``p[k]``, ``exp_avg[k]``,
+    ``exp_avg_sq[k]`` and ``step[k]``; the other slices are untouched (their moments are not
+    decayed). ``step()`` (``agent=None``) updates every slice, each with its own counter.
+    Bit-for-bit the update of ``torch.optim.Adam`` (no weight decay, no amsgrad) run on the
+    slice alone.
+    """
+
+    def __init__(self, params, n_agents: int, lr: float = 1e-3, betas=(0.9, 0.999),
+                 eps: float = 1e-8):
+        super().__init__(params, {"lr": lr, "betas": tuple(betas), "eps": eps})
+        self.n_agents = int(n_agents)
+        for g in self.param_groups:
+            for p in g["params"]:
+                if p.shape[:1] != (self.n_agents,):
+                    raise ValueError(f"parameter of shape {tuple(p.shape)} is not stacked "
+                                     f"over {self.n_agents} agents on dim 0")
+
+    @torch.no_grad()
+    def step(self, closure=None, agent: int | None = None):
+        loss = None
+        if closure is not None:
+            with torch.enable_grad():
+                loss = closure()
+        sl = slice(None) if agent is None else slice(int(agent), int(agent) + 1)
+        for g in self.param_groups:
+            lr, (b1, b2), eps = g["lr"], g["betas"], g["eps"]
+            for p in g["params"]:
+                if p.grad is None:
+                    continue
+                st = self.state[p]
+                if not st:
+                    st["step"] = torch.zeros(self.n_agents, dtype=torch.float64)
+                    st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                    st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                grad = p.grad[sl]
+                m, v = st["exp_avg"][sl], st["exp_avg_sq"][sl]  # views
+                st["step"][sl] += 1
+                t = st["step"][sl]
+                m.lerp_(grad, 1 - b1)
+                v.mul_(b2).addcmul_(grad, grad, value=1 - b2)
+                shape = (-1,) + (1,) * (p.dim() - 1)
+                bc1 = (1 - b1 ** t).to(p.dtype).view(shape)
+                bc2_sqrt = (1 - b2 ** t).sqrt().to(p.dtype).view(shape)
+                denom = (v.sqrt() / bc2_sqrt).add_(eps)
+                p[sl].addcdiv_(m, denom * bc1, value=-lr)
+        return loss
+
+
+# -- one agent's slice of a stacked network -----------------------------------------------
+def agent_forward(mlp: nn.Module, x: torch.Tensor, k: int, n_agents: int) -> torch.Tensor:
+    """Agent ``k``'s network of a stacked per-agent MLP on ``x`` ``(*B, in)`` -> ``(*B, out)``.
+
+    For :class:`PerAgentMLP` only slice k of each weight stack is used (1/n of the work);
+    any other per-agent module (TorchRL's ``MultiAgentMLP``) runs for all agents on ``x``
+    broadcast to every agent and agent k's output is kept (correct, n times the work).
+    """
+    if isinstance(mlp, PerAgentMLP):
+        batch = x.shape[:-1]
+        h = x.reshape(1, -1, x.shape[-1])
+        for layer in mlp.net:
+            if isinstance(layer, PerAgentLinear):
+                h = torch.baddbmm(layer.bias[k:k + 1], h, layer.weight[k:k + 1])
+            else:
+                h = layer(h)
+        return h.reshape(*batch, h.shape[-1])
+    xs = x.unsqueeze(-2).expand(*x.shape[:-1], n_agents, x.shape[-1])
+    return mlp(xs)[..., k, :]
+
+
+def _actor_mlp(actor) -> nn.Module:
+    """The stacked per-agent network inside the trainer's actor (a TensorDictModule)."""
+    return getattr(actor, "module", actor)
+
+
+# -- the sequential (heterogeneous-agent) update rule -------------------------------------
+class SequentialActorUpdate:
+    """HARL's sequential actor update over the trainer's stacked actors and its critic.
+
+    Args:
+        trainer: the :class:`emfac.trainer.Trainer` (uses ``actor``, ``loss``, ``clip``,
+            ``cfg``, ``info``); its ``actor_opt`` is replaced by a :class:`SlicewiseAdam`.
+        fixed_order: ``True``: agents 0..n-1 every time; ``False``: ``torch.randperm`` (the
+            global torch RNG, so checkpoint/resume reproduces the order) at every update.
+
+    Critic used for agent k: the first (Q1) of TD3's twin critics or DDPG's critic, with the
+    loss's detached parameters; agent k's own head ``Q_k`` of a per-agent critic
+    (``critic_input: global``: every agent's Q_k sees the global state and the joint action),
+    or the single output of a team critic (a critic whose value has no agent dim).
+    ``last_order`` holds the permutation of the last call (tests, logs).
+    """
+
+    def __init__(self, trainer, fixed_order: bool = False):
+        self.t = trainer
+        self.fixed_order = bool(fixed_order)
+        self.n = int(trainer.info["n_agents"])
+        self.actor_mlp = _actor_mlp(trainer.actor)
+        # one Adam per agent slice (see SlicewiseAdam); replaces the joint Adam in place, so the
+        # trainer's checkpoints save and restore it unchanged
+        trainer.actor_opt = SlicewiseAdam(trainer.loss.actor_params, self.n,
+                                          lr=float(trainer.cfg.trainer.actor_lr))
+        self.opt = trainer.actor_opt
+        self.last_order: list[int] = []
+
+    def order(self) -> list[int]:
+        if self.fixed_order:
+            return list(range(self.n))
+        return torch.randperm(self.n).tolist()
+
+    # -- pieces (also used by tests) --------------------------------------------------------
+    def actions(self, obs: torch.Tensor) -> torch.Tensor:
+        """All agents' actions with the current actors, one batched call: ``(*B, n, act)``."""
+        return self.t.actor(self._td_obs(obs)).get(ACTION)
+
+    def agent_action(self, obs: torch.Tensor, k: int) -> torch.Tensor:
+        """Agent k's action from its own actor slice, ``(*B, act)``."""
+        return agent_forward(self.actor_mlp, obs[..., k, :], k, self.n)
+
+    def _td_obs(self, obs):
+        from tensordict import TensorDict
+
+        return TensorDict({OBS: obs}, batch_size=obs.shape[:-2])
+
+    def _critic(self):
+        m = self.t.loss.module
+        if hasattr(m, "qvalue_network"):  # TD3: Q1 of the twin critics
+            return m.qvalue_network, m.qvalue_network_params.detach()[0]
+        return m.value_network, m.value_network_params.detach()  # DDPG
+
+    def agent_value(self, net, td, joint: torch.Tensor, k: int) -> torch.Tensor:
+        """Q_k(s, joint) ``(*B,)`` (inside the critic's ``to_module`` context)."""
+        td = td.select(*net.in_keys, strict=False)
+        td.set(ACTION, joint)
+        mods = list(net.module) if hasattr(net, "module") else [net]
+        builder, head = mods[0], mods[-1]
+        inner = getattr(head, "module", head)
+        if len(mods) == 2 and getattr(head, "in_keys", None) == [CRITIC_INPUT]:
+            if isinstance(builder, GlobalStateJointAction):
+                # the one row every agent's critic sees, built once: (*B, D). (Building the
+                # expanded (*B, n, D) and taking a row costs an (*B, n, D) zero-fill and sum in
+                # every backward: 3x the whole step at 20 per side.)
+                x = torch.cat([td.get("state"), joint.flatten(-2)], -1)
+                if isinstance(inner, TeamHead):
+                    return inner.net(x).squeeze(-1)
+                if isinstance(inner, PerAgentMLP):
+                    return agent_forward(inner, x, k, self.n).squeeze(-1)
+            elif isinstance(inner, PerAgentMLP):
+                x = builder(td).get(CRITIC_INPUT)[..., k, :]
+                return agent_forward(inner, x, k, self.n).squeeze(-1)
+        out = net(td)
+        key = net.out_keys[-1]
+        q = out.get(key)
+        if q.dim() >= 2 and q.shape[-2] == self.n and key[0] == "defenders":
+            q = q[..., k, :]
+        return q.reshape(q.shape[: len(td.batch_size)])
+
+    def value_fn(self, net, td):
+        """``(joint, k) -> Q_k(s, joint)`` for one round (inside the critic's ``to_module``).
+
+        Team critic on ``global`` inputs: the first layer's state part ``W_s s + b`` is the same
+        for all n steps of a round (the state and the critic do not change), so it is computed
+        once; each step then costs the joint-action part and the hidden layers only. Anything
+        else: :meth:`agent_value`.
+        """
+        mods = list(net.module) if hasattr(net, "module") else [net]
+        head = getattr(mods[-1], "module", mods[-1])
+        if len(mods) == 2 and isinstance(mods[0], GlobalStateJointAction) \
+                and isinstance(head, TeamHead) and isinstance(head.net[0], nn.Linear):
+            first, rest = head.net[0], head.net[1:]
+            state = td.get("state")
+            S = state.shape[-1]
+            with torch.no_grad():
+                c = torch.nn.functional.linear(state, first.weight[:, :S], first.bias)
+            w_a = first.weight[:, S:]
+
+            def q(joint, k):
+                return rest(c + joint.flatten(-2) @ w_a.t()).squeeze(-1)
+
+            return q
+        return lambda joint, k: self.agent_value(net, td, joint, k)
+
+    def __call__(self, td) -> torch.Tensor:
+        t = self.t
+        obs = td.get(OBS)
+        order = self.order()
+        self.last_order = order
+        net, params = self._critic()
+        with torch.no_grad():
+            joint = self.actions(obs).detach().clone()  # batched: every not-yet-updated agent
+        losses = []
+        with params.to_module(net, preserve_module_state=False):
+            q = self.value_fn(net, td)
+            for k in order:
+                a_k = self.agent_action(obs, k)  # grad through agent k's slice only
+                mixed = joint.clone()
+                mixed[..., k, :] = a_k
+                loss = -q(mixed, k).mean()
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                t.clip(t.loss.actor_params)
+                self.opt.step(agent=k)
+                with torch.no_grad():
+                    joint[..., k, :] = self.agent_action(obs, k)  # the updated policy's action
+                losses.append(loss.detach())
+        return torch.stack(losses).mean()
+
+
+# -- HARL's one team critic -----------------------------------------------------------------
+TEAM_VALUE = "team_state_action_value"
+TEAM_REWARD, TEAM_DONE, TEAM_TERMINATED = "team_reward", "team_done", "team_terminated"
+TEAM_KEYS = {"state_action_value": TEAM_VALUE, "reward": TEAM_REWARD, "done": TEAM_DONE,
+             "terminated": TEAM_TERMINATED}
+
+
+class TeamHead(nn.Module):
+    """One critic MLP on the (agent-independent) critic input: ``(*B, n, D)`` -> ``(*B, 1)``.
+
+    The recipe's critic-input builder (``global``: global state and joint action) writes the
+    same row for every agent; the team critic reads row 0 once.
+    """
+
+    def __init__(self, in_dim: int, hidden, activation: str = "relu"):
+        super().__init__()
+        dims = [in_dim, *hidden, 1]
+        layers: list[nn.Module] = []
+        for i in range(len(dims) - 1):
+            layers.append(nn.Linear(dims[i], dims[i + 1]))
+            if i < len(dims) - 2:
+                layers.append(nn.ReLU() if activation == "relu" else ACTIVATIONS[activation]())
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x):
+        return self.net(x[..., 0, :])
+
+
+def team_qvalue(qvalue, cfg):
+    """HARL's single centralised critic, built around the recipe's critic-input builder."""
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+
+    builder = qvalue[0]
+    if not isinstance(builder, GlobalStateJointAction):
+        from emfac.recipes import RecipeError
+
+        raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global "
+                          f"(the same input for every agent), got {cfg.algo.critic_input!r}")
+    head = TeamHead(builder.out_dim, list(cfg.algo.hidden), cfg.algo.activation)
+    return TensorDictSequential(builder, TensorDictModule(head, [CRITIC_INPUT], [TEAM_VALUE]))
+
+
+def add_team_targets(td):
+    """The team transition, as HARL's shared reward: r = mean_i r_i, done / terminated when
+    every defender is (a spent defender gets reward 0, so the mean counts it as 0)."""
+    nxt = td.get("next")
+    nxt.set(TEAM_REWARD, nxt.get(("defenders", "reward")).mean(-2))
+    nxt.set(TEAM_DONE, nxt.get(("defenders", "done")).all(-2))
+    nxt.set(TEAM_TERMINATED, nxt.get(("defenders", "terminated")).all(-2))
+    return td
+
+
+def _team_offpolicy(loss, value_loss, actor_loss, critic_name, cfg):
+    from emfac.losses import OffPolicyLoss, _params
+
+    loss.set_keys(**TEAM_KEYS)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
+    return OffPolicyLoss(
+        module=loss, value_loss=lambda td: value_loss(add_team_targets(td))[0],
+        actor_loss=lambda td: actor_loss(td)[0],
+        actor_params=_params(loss, "actor_network_params"),
+        critic_params=_params(loss, critic_name), policy_delay=cfg.algo.policy_delay,
+    )
+
+
+@LOSSES.register("td3_team")
+def td3_team_loss(actor, qvalue, action_spec, cfg):
+    """TD3 with HARL's one team critic (twin): Q(s, a_1..a_n) on the mean defender reward.
+    Of the per-agent critic the trainer built (``qvalue``) only the input builder is used."""
+    from emfac.losses import TD3LossQ1Actor, with_critic_context
+
+    a, q = cfg.algo, team_qvalue(qvalue, cfg)
+    loss = TD3LossQ1Actor(
+        with_critic_context(actor, q), q, action_spec=action_spec,
+        num_qvalue_nets=a.num_qvalue_nets, policy_noise=a.policy_noise,
+        noise_clip=a.noise_clip, loss_function=a.loss_function,
+    )
+    loss.set_keys(action=ACTION)
+    return _team_offpolicy(loss, loss.value_loss, loss.actor_loss, "qvalue_network_params", cfg)
+
+
+@LOSSES.register("ddpg_team")
+def ddpg_team_loss(actor, qvalue, action_spec, cfg):
+    """DDPG with HARL's one team critic (see ``td3_team``)."""
+    from torchrl.objectives import DDPGLoss
+
+    from emfac.losses import with_critic_context
+
+    q = team_qvalue(qvalue, cfg)
+    loss = DDPGLoss(with_critic_context(actor, q), q, loss_function=cfg.algo.loss_function,
+                    delay_actor=True)
+    return _team_offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", cfg)
+
+
+ACTOR_UPDATES.register("sequential")(lambda trainer: SequentialActorUpdate(trainer, False))
+ACTOR_UPDATES.register("sequential_fixed")(lambda trainer: SequentialActorUpdate(trainer, True))
+
+__all__ = ["SequentialActorUpdate", "SlicewiseAdam", "TeamHead", "add_team_targets",
+           "agent_forward", "ddpg_team_loss", "td3_team_loss", "team_qvalue"]
+
