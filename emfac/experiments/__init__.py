@@ -76,4 +76,4 @@ def run_experiment(name: str, overrides: Sequence[str] = ()) -> Path:
 
 
 def _load_all() -> None:
-    from . import learning, nash_experiments  # noqa: F401  (they register themselves)
+    from . import analysis, learning, nash_experiments  # noqa: F401  (they register themselves)
