@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	# torch first and by exact version, so pip takes the local CPU wheel and no resolver
 	# ever reaches for a CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -e '.[dev,ray]'
 	touch $@
 
 test: venv
@@ -27,7 +27,7 @@ lint: venv
 	$(BIN)/ruff check emfac envs tests benchmarks
 
 bench: venv
-	$(BIN)/python -m benchmarks.run
+	$(BIN)/python -m benchmarks.run $(ARGS)
 
 train: venv
 	$(BIN)/emfac train $(RECIPE) $(ARGS)

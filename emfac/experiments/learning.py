@@ -195,6 +195,8 @@ def _settings_experiment(cfg, out, title, settings, xlabel, fname):
     jobs = [job("emfac", scale, seed, cfg.budget, extra=ov, tag=str(x))
             for x, ov in settings for seed in b["seeds"]]
     results = _run(cfg, jobs, out)
+    for r, j in zip(results, jobs):  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
+        r["tags"] = j.tags
     final = _aggregate(_final_rows(results))
     write_csv(out / f"{fname}.csv", final)
     plt = pyplot()
@@ -218,10 +220,10 @@ def sensitivity(cfg, out: Path) -> None:
     dims = list(cfg.dims) if cfg.budget != "smoke" else [2, 4]
     ks = list(cfg.rates) if cfg.budget != "smoke" else [0.0, 0.3]
     a = _settings_experiment(cfg, out, "dim", [
-        (d, (f"algo.high_action_dim={d}", "algo.attention_rate=0.3")) for d in dims],
+        (d, (f"algo.emfac.high_action_dim={d}", "algo.emfac.attention_rate=0.3")) for d in dims],
         "high-level action dimension", "high_level_dim")
     b = _settings_experiment(cfg, out, "k", [
-        (k, ("algo.high_action_dim=4", f"algo.attention_rate={k}")) for k in ks],
+        (k, ("algo.emfac.high_action_dim=4", f"algo.emfac.attention_rate={k}")) for k in ks],
         "attention rate k", "attention_rate")
     cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
             "collision_rate_mean"]

@@ -1,0 +1,89 @@
+"""Every Section V experiment at the smoke budget writes its figure, its numbers and a summary."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from emfac.experiments import ExperimentError, make_config, run_experiment
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    torch.set_num_threads(1)
+
+
+def _outputs(out):
+    names = {p.suffix for p in out.iterdir() if p.is_file()}
+    assert {".png", ".csv", ".md"} <= names, sorted(p.name for p in out.iterdir())
+    assert (out / "summary.md").read_text().startswith("# ")
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_nash_verification_satisfies_the_theorem(tmp_path):
+    out = run_experiment("nash_verification", ["budget=smoke", f"out={tmp_path}"])
+    _outputs(out)
+    rows = _rows(out / "nash_verification.csv")
+    by = {}
+    for r in rows:
+        by.setdefault(r["setting"], []).append(float(r["payoff"]))
+    assert max(abs(p) for p in by["both Nash"]) < 1e-6  # both Nash: they tie at B*
+    assert min(by["only attacker Nash"]) > 0  # the deviating defender loses time
+    assert max(by["only defender Nash"]) < 0  # the deviating attacker loses time
+
+
+def test_winning_region(tmp_path):
+    out = run_experiment("winning_region", ["budget=smoke", f"out={tmp_path}"])
+    _outputs(out)
+    assert len(_rows(out / "zero_payoff_surface.csv")) > 100
+
+
+@pytest.mark.parametrize("name, extra", [
+    ("main_results", ["algos=[rule_based,itd3,emfac]"]),
+    ("rates", ["algos=[matd3,hatd3]"]),
+    ("runtime", ["algos=[mtmfac]"]),
+    ("ablation", ["algos=[emfac,emfac_wo_att_s]"]),
+    ("sensitivity", []),
+    ("high_level_actions", []),
+    ("attention", []),
+    ("trajectories", []),
+])
+def test_learning_experiments_at_smoke_budget(tmp_path, name, extra):
+    out = run_experiment(name, ["budget=smoke", "workers=1", f"out={tmp_path}", *extra])
+    _outputs(out)
+
+
+def test_an_interrupted_experiment_resumes_its_finished_runs(tmp_path):
+    args = ["budget=smoke", "workers=1", f"out={tmp_path}", "algos=[itd3]"]
+    run_experiment("main_results", args)
+    job = next((tmp_path / "jobs").iterdir())
+    first = json.loads(job.read_text())
+    stamp = job.stat().st_mtime_ns
+    run_experiment("main_results", args)
+    assert job.stat().st_mtime_ns == stamp  # not run again
+    assert len(list((tmp_path / "runs").rglob("summary.json"))) == 1
+    assert json.loads(job.read_text())["run_dir"] == first["run_dir"]
+
+
+def test_ray_launcher_runs_a_smoke_experiment(tmp_path):
+    pytest.importorskip("ray")
+    out = run_experiment("main_results", ["budget=smoke", "launcher=ray", f"out={tmp_path}",
+                                           "algos=[itd3]"])
+    _outputs(out)
+    assert len(list((out / "jobs").iterdir())) == 1
+
+
+@pytest.mark.parametrize("name, overrides, match", [
+    ("no_such_experiment", [], "unknown experiment"),
+    ("nash_verification", ["typo=1"], "no key 'typo'"),
+    ("nash_verification", ["budget=huge"], "budget"),
+    ("nash_verification", ["samples"], "key=value"),
+])
+def test_bad_experiment_input(name, overrides, match):
+    with pytest.raises(ExperimentError, match=match):
+        make_config(name, overrides)
