@@ -310,3 +310,21 @@ def test_attackers_ignore_the_wind_and_replanning_moves_the_breach_point():
     _, fixed = attackers(replan_breach_point=False)
     _, replanned = attackers(replan_breach_point=True)
     assert not torch.allclose(fixed[GROUP, "breach_point"], replanned[GROUP, "breach_point"])
+
+
+def test_outputs_survive_the_automatic_partial_reset():
+    """What a step hands out is not a view of the state that the next reset overwrites:
+    at every episode end, terminated or truncated is set and the outcomes add up."""
+    env = PerimeterDefenseEnv(5, batch_size=(16,), seed=0)
+    r = env.rollout(300, RuleBasedPolicy(env), break_when_any_done=False)
+    nxt = r["next"]
+    done = nxt["done"].squeeze(-1)
+    assert done.sum() >= 16
+    term, trunc = nxt["terminated"].squeeze(-1), nxt["truncated"].squeeze(-1)
+    assert torch.equal(done, term | trunc)
+    ended = done & term
+    intercepted = nxt["success_rate"].squeeze(-1)[ended] * env.n_attackers
+    breaches = nxt["breaches"].squeeze(-1)[ended]
+    assert torch.allclose(intercepted + breaches, torch.full_like(breaches, env.n_attackers))
+    # every defender is done when the episode terminates
+    assert nxt[GROUP, "done"].squeeze(-1)[ended].all()

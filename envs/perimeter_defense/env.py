@@ -468,11 +468,13 @@ class PerimeterDefenseEnv(EnvBase):
         agent_done = self.d_done | done.unsqueeze(-1)
         agent_term = self.d_done | self.terminated.unsqueeze(-1)
 
+        # Copies: a later partial reset writes into the state tensors in place, and must not
+        # reach back into a tensordict already handed out (the collector keeps them).
         def g(x):  # (E, n, ...) -> (*B, n, ...)
-            return x.reshape(*B, n, *x.shape[2:])
+            return x.reshape(*B, n, *x.shape[2:]).clone()
 
         def r(x):  # (E,) -> (*B, 1)
-            return x.reshape(*B, 1)
+            return x.reshape(*B, 1).clone()
 
         group = {
             "observation": g(self._observation(pair)),
