@@ -1,0 +1,27 @@
+"""Actors, critic-input builders and critics (TensorDictModules)."""
+from emfac.modules.actors import mlp_actor
+from emfac.modules.critic_inputs import (
+    CRITIC_INPUT,
+    CriticInputBuilder,
+    GlobalStateJointAction,
+    LocalObsAction,
+)
+from emfac.modules.critics import STATE_ACTION_VALUE, make_qvalue
+from emfac.modules.mlp import PerAgentLinear, PerAgentMLP
+
+__all__ = [
+    "CRITIC_INPUT",
+    "STATE_ACTION_VALUE",
+    "CriticInputBuilder",
+    "GlobalStateJointAction",
+    "LocalObsAction",
+    "PerAgentLinear",
+    "PerAgentMLP",
+    "make_qvalue",
+    "mlp_actor",
+]
+
+# the recipes' other parts register themselves in emfac.registry on import
+import emfac.modules.emfac_critic_inputs  # noqa: E402,F401
+import emfac.modules.mean_field  # noqa: E402,F401
+import emfac.updates  # noqa: E402,F401

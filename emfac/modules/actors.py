@@ -1,0 +1,20 @@
+"""Actors: observation -> action in [-1, 1], one non-shared network per agent."""
+from __future__ import annotations
+
+from tensordict.nn import TensorDictModule
+
+from emfac.modules.mlp import make_mlp
+from emfac.registry import ACTORS
+
+OBS = ("defenders", "observation")
+ACTION = ("defenders", "action")
+
+
+@ACTORS.register("mlp")
+def mlp_actor(info: dict, cfg) -> TensorDictModule:
+    """Deterministic tanh actor over the raw observation (the actor never sees critic inputs)."""
+    net = make_mlp(
+        cfg.algo.mlp, info["n_agents"], info["obs_dim"], info["action_dim"],
+        hidden=list(cfg.algo.hidden), activation=cfg.algo.activation, out_activation="tanh",
+    )
+    return TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION])

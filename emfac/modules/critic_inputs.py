@@ -1,0 +1,71 @@
+"""Critic-input builders: TensorDictModules placed before the per-agent critic MLP.
+
+Each builder reads the transition and writes ``("defenders", "critic_input")`` of shape
+``(*B, n, out_dim)``; its ``out_dim`` sizes the critic. Recipes choose one by name
+(``algo.critic_input``). Later issues register mean-field and attention builders here.
+
+| name     | reads                                   | out_dim                 |
+|----------|-----------------------------------------|-------------------------|
+| `local`  | own observation, own action             | obs_dim + act_dim       |
+| `global` | global ``"state"``, joint action        | state_dim + n * act_dim |
+"""
+from __future__ import annotations
+
+from typing import ClassVar
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from emfac.registry import CRITIC_INPUTS
+
+OBS = ("defenders", "observation")
+ACTION = ("defenders", "action")
+CRITIC_INPUT = ("defenders", "critic_input")
+
+
+class CriticInputBuilder(TensorDictModuleBase):
+    """Base class: subclasses set ``in_keys`` and ``out_dim`` and implement ``build(td)``."""
+
+    out_keys: ClassVar[list] = [CRITIC_INPUT]
+    out_dim: int
+
+    def forward(self, td):
+        td.set(CRITIC_INPUT, self.build(td))
+        return td
+
+
+class LocalObsAction(CriticInputBuilder):
+    """Independent learners (IDDPG, ITD3): agent i's critic sees o_i and a_i."""
+
+    def __init__(self, info: dict):
+        super().__init__()
+        self.in_keys = [OBS, ACTION]
+        self.out_dim = info["obs_dim"] + info["action_dim"]
+
+    def build(self, td):
+        return torch.cat([td.get(OBS), td.get(ACTION)], -1)
+
+
+class GlobalStateJointAction(CriticInputBuilder):
+    """Centralised critics (MADDPG, MATD3): every agent's critic sees s and (a_1..a_n).
+
+    The joint action is in agent index order; each agent's critic is its own network, so
+    no agent id is appended.
+    """
+
+    def __init__(self, info: dict):
+        super().__init__()
+        self.in_keys = ["state", ACTION]
+        self.n = info["n_agents"]
+        self.out_dim = info["state_dim"] + self.n * info["action_dim"]
+
+    def build(self, td):
+        state = td.get("state")
+        action = td.get(ACTION)
+        joint = action.flatten(-2)  # (*B, n*act)
+        x = torch.cat([state, joint], -1).unsqueeze(-2)
+        return x.expand(*x.shape[:-2], self.n, x.shape[-1])
+
+
+CRITIC_INPUTS.register("local")(lambda info, cfg: LocalObsAction(info))
+CRITIC_INPUTS.register("global")(lambda info, cfg: GlobalStateJointAction(info))

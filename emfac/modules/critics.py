@@ -1,0 +1,20 @@
+"""Q-networks: a critic-input builder followed by a per-agent MLP."""
+from __future__ import annotations
+
+from tensordict.nn import TensorDictModule, TensorDictSequential
+
+from emfac.modules.critic_inputs import CRITIC_INPUT
+from emfac.modules.mlp import make_mlp
+from emfac.registry import CRITIC_INPUTS
+
+STATE_ACTION_VALUE = ("defenders", "state_action_value")
+
+
+def make_qvalue(info: dict, cfg) -> TensorDictSequential:
+    builder = CRITIC_INPUTS.get_or_raise(cfg.algo.critic_input)(info, cfg)
+    mlp = make_mlp(
+        cfg.algo.mlp, info["n_agents"], builder.out_dim, 1,
+        hidden=list(cfg.algo.hidden), activation=cfg.algo.activation,
+    )
+    head = TensorDictModule(mlp, in_keys=[CRITIC_INPUT], out_keys=[STATE_ACTION_VALUE])
+    return TensorDictSequential(builder, head)

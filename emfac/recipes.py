@@ -1,0 +1,165 @@
+"""Recipe loader: ``<algo>_<n>v<n>`` = base.yaml + algorithms/<algo>.yaml + scales/<n>v<n>.yaml.
+
+All files are merged in OmegaConf struct mode, so an algorithm or scale file, or a
+``key=value`` override, that names a key base.yaml does not declare is an error naming the
+key and the recipe. A scale with no file of its own (``7v7``) is built from the defaults with
+``env.n_defenders = n``. ``env.kwargs`` is left open: its entries go to the environment.
+"""
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+SCALE_RE = re.compile(r"^(\d+)v(\d+)$")
+DEFAULT_SCALE = "5v5"
+
+
+class RecipeError(ValueError):
+    """Bad recipe name, key or value; the CLI turns it into exit code 2."""
+
+
+def recipes_dir() -> Path:
+    env = os.environ.get("EMFAC_RECIPES")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parent.parent / "recipes"
+
+
+def algorithms() -> list[str]:
+    return sorted(p.stem for p in (recipes_dir() / "algorithms").glob("*.yaml"))
+
+
+def scales() -> list[str]:
+    files = [p.stem for p in (recipes_dir() / "scales").glob("*.yaml")]
+    return sorted(files, key=lambda s: int(s.split("v")[0]))
+
+
+def list_recipes() -> list[str]:
+    return [f"{a}_{s}" for a in algorithms() for s in scales()]
+
+
+def split_name(name: str) -> tuple[str, str]:
+    """``matd3_10v10`` -> (``matd3``, ``10v10``); a bare algorithm gets the default scale."""
+    algos = algorithms()
+    if name in algos:
+        return name, DEFAULT_SCALE
+    for algo in sorted(algos, key=len, reverse=True):
+        if name.startswith(algo + "_"):
+            scale = name[len(algo) + 1:]
+            m = SCALE_RE.match(scale)
+            if not m:
+                raise RecipeError(
+                    f"recipe {name!r}: scale {scale!r} is not of the form <n>v<n> (e.g. 5v5)"
+                )
+            a, b = int(m.group(1)), int(m.group(2))
+            if a != b or a < 1:
+                raise RecipeError(
+                    f"recipe {name!r}: scale {scale!r} must have the same positive number "
+                    "per side (<n>v<n>)"
+                )
+            return algo, scale
+    raise RecipeError(
+        f"unknown recipe {name!r}: expected <algo>_<n>v<n> with algo one of "
+        f"{', '.join(algos)} (see `emfac recipes`)"
+    )
+
+
+def _load(path: Path, recipe: str) -> DictConfig:
+    try:
+        return OmegaConf.load(path)
+    except Exception as e:  # yaml syntax
+        raise RecipeError(f"recipe {recipe!r}: cannot read {path}: {e}") from e
+
+
+def _merge(cfg: DictConfig, other, recipe: str, what: str) -> DictConfig:
+    try:
+        return OmegaConf.merge(cfg, other)
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or ""
+        msg = str(e).splitlines()[0]
+        raise RecipeError(f"recipe {recipe!r}: bad key {key!r} in {what}: {msg}") from None
+
+
+def parse_overrides(overrides: Sequence[str], recipe: str) -> DictConfig:
+    for o in overrides:
+        if "=" not in o or o.startswith("="):
+            raise RecipeError(f"recipe {recipe!r}: override {o!r} is not key=value")
+    try:
+        return OmegaConf.from_dotlist(list(overrides))
+    except OmegaConfBaseException as e:
+        raise RecipeError(f"recipe {recipe!r}: bad override: {e}") from None
+
+
+def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
+    algo, scale = split_name(name)
+    recipe = f"{algo}_{scale}"
+    root = recipes_dir()
+    cfg = _load(root / "base.yaml", recipe)
+    OmegaConf.set_struct(cfg, True)
+    OmegaConf.set_struct(cfg.env.kwargs, False)
+    cfg = _merge(cfg, _load(root / "algorithms" / f"{algo}.yaml", recipe), recipe,
+                 f"algorithms/{algo}.yaml")
+    scale_file = root / "scales" / f"{scale}.yaml"
+    if scale_file.exists():
+        cfg = _merge(cfg, _load(scale_file, recipe), recipe, f"scales/{scale}.yaml")
+    else:
+        cfg = _merge(cfg, {"env": {"n_defenders": int(scale.split("v")[0])}}, recipe, scale)
+    cfg.recipe = recipe
+    return apply_overrides(cfg, overrides)
+
+
+def apply_overrides(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
+    recipe = cfg.recipe
+    if overrides:
+        cfg = _merge(cfg, parse_overrides(overrides, recipe), recipe, "the overrides")
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: DictConfig) -> None:
+    r = cfg.recipe
+
+    def need(cond, msg):
+        if not cond:
+            raise RecipeError(f"recipe {r!r}: {msg}")
+
+    try:
+        OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    except OmegaConfBaseException as e:
+        raise RecipeError(f"recipe {r!r}: {str(e).splitlines()[0]}") from None
+    t = cfg.trainer
+    for key in ("total_frames", "frames_per_batch", "batch_size", "buffer_size"):
+        v = t[key]
+        need(isinstance(v, int) and v > 0, f"trainer.{key} must be a positive integer, got {v!r}")
+    need(isinstance(t.updates_per_batch, int) and t.updates_per_batch >= 0,
+         "trainer.updates_per_batch must be an integer >= 0")
+    n = cfg.env.n_defenders
+    need(isinstance(n, int) and n >= 1, f"env.n_defenders must be a positive integer, got {n!r}")
+    E = cfg.env.num_envs
+    need(isinstance(E, int) and E >= 1, f"env.num_envs must be a positive integer, got {E!r}")
+    need(t.frames_per_batch % E == 0,
+         f"trainer.frames_per_batch ({t.frames_per_batch}) must be a multiple of "
+         f"env.num_envs ({E})")
+    need(isinstance(cfg.eval.episodes, int) and cfg.eval.episodes >= 1,
+         f"eval.episodes must be a positive integer, got {cfg.eval.episodes!r}")
+    need(cfg.logger.backend in ("csv", "wandb"),
+         f"logger.backend must be csv or wandb, got {cfg.logger.backend!r}")
+    need(0 < t.tau <= 1, f"trainer.tau must be in (0, 1], got {t.tau}")
+    need(isinstance(cfg.seed, int), f"seed must be an integer, got {cfg.seed!r}")
+    need(cfg.algo.policy_delay >= 1, "algo.policy_delay must be >= 1")
+
+
+def load_run_config(run_dir: Path, overrides: Sequence[str] = ()) -> DictConfig:
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise RecipeError(f"{run_dir}: no config.yaml (not a run directory)")
+    saved = OmegaConf.load(path)
+    # today's defaults under the saved config: keys added since the run default sanely
+    cfg = compose(str(saved.recipe))
+    cfg = _merge(cfg, saved, str(saved.recipe), str(path))
+    return apply_overrides(cfg, overrides)

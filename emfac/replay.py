@@ -1,0 +1,117 @@
+"""Replay memory that stores every observation once.
+
+A collected batch of shape ``(E, T)`` holds ``obs[t]`` at the root and ``obs[t+1]`` under
+``"next"``; within one game ``next obs[t] == obs[t+1]`` except where an episode ended (the
+next root observation is then the reset one) and at the last step of the batch. Storing
+both copies doubles the footprint (about 6.5 GB at 50 per side for 1e5 frames), so this
+memory keeps two TorchRL ``LazyTensorStorage`` rings:
+
+* ``frames``: one observation entry per collected frame plus one extra entry for each
+  episode end and each batch end (so ``1 + 1/T + done rate`` entries per transition);
+* ``transitions`` (a TorchRL ``ReplayBuffer`` with uniform sampling): action, reward,
+  done, terminated and the two global indices of its observation and next observation.
+
+Observation indices are global counters (position = index mod capacity). A transition
+whose observation has already been overwritten in the frame ring is never returned (it is
+redrawn); with the default margin this does not happen unless episodes are shorter than
+about 20 steps. TorchRL's own ``Collector(compact_obs=True)`` + ``NextStateReconstructor``
+does not fit uniform replay: with a random sampler the reconstructed next observation is
+mostly NaN, and it drops the terminal observation a truncated episode bootstraps from.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import RandomSampler
+
+OBS_KEYS = (("defenders", "observation"), "state")
+NEXT_KEYS = (("defenders", "reward"), ("defenders", "done"), ("defenders", "terminated"))
+ROOT_KEYS = (("defenders", "action"),)
+
+
+class ObsOnceReplay:
+    def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
+                 n_agents: int, margin: float = 0.05):
+        self.capacity = int(capacity)
+        self.batch_size = int(batch_size)
+        self.n_agents = n_agents
+        self.obs_capacity = math.ceil(capacity * (1 + 1 / steps_per_batch + margin))
+        self.frames = LazyTensorStorage(self.obs_capacity)
+        self.transitions = ReplayBuffer(
+            storage=LazyTensorStorage(self.capacity), sampler=RandomSampler(),
+        )
+        self.obs_written = 0  # global index of the next observation entry
+
+    def __len__(self) -> int:
+        return len(self.transitions)
+
+    def _write_obs(self, obs: TensorDict) -> torch.Tensor:
+        k = obs.shape[0]
+        gidx = torch.arange(self.obs_written, self.obs_written + k)
+        self.frames.set(gidx % self.obs_capacity, obs)
+        self.obs_written += k
+        return gidx
+
+    def extend(self, batch: TensorDict) -> None:
+        """Add a collector batch of shape ``(E, T)`` (time last)."""
+        E, T = batch.shape
+        cur = batch.select(*OBS_KEYS).reshape(E * T)
+        nxt = batch["next"].select(*OBS_KEYS).reshape(E * T)
+        need = batch.get(("next", "done")).reshape(E, T).clone()
+        need[:, -1] = True  # the next batch's first observation is not in this batch
+        need = need.reshape(E * T)
+        g_cur = self._write_obs(cur)
+        g_next = g_cur + 1
+        g_next[need] = self._write_obs(nxt[need])
+        tr = batch.select(*ROOT_KEYS, *[("next", *k) for k in NEXT_KEYS]).reshape(E * T)
+        tr.set("obs_index", g_cur)
+        tr.set("next_index", g_next)
+        self.transitions.extend(tr)
+
+    def _valid(self, tr: TensorDict) -> torch.Tensor:
+        return tr["obs_index"] >= self.obs_written - self.obs_capacity
+
+    def sample_many(self, k: int) -> list[TensorDict]:
+        """``k`` independent uniform minibatches from one draw (less per-call overhead)."""
+        if k <= 0:
+            return []
+        return list(self.sample(k * self.batch_size).split(self.batch_size))
+
+    def sample(self, batch_size: int | None = None) -> TensorDict:
+        bs = batch_size or self.batch_size
+        tr = self.transitions.sample(bs)
+        ok = self._valid(tr)
+        if not bool(ok.all()):  # rare: the oldest frames were overwritten
+            tr = tr[ok]
+            for _ in range(100):
+                extra = self.transitions.sample(bs)
+                tr = torch.cat([tr, extra[self._valid(extra)]])
+                if tr.shape[0] >= bs:
+                    break
+            tr = tr[:bs]
+        obs = self.frames.get(tr["obs_index"] % self.obs_capacity)
+        nxt = self.frames.get(tr["next_index"] % self.obs_capacity)
+        out = tr.exclude("obs_index", "next_index")
+        out.update(obs)
+        out["next"].update(nxt)
+        return out
+
+    # -- checkpointing (nested dicts of tensors: loadable with weights_only=True) ----------
+    def state_dict(self) -> dict:
+        return {
+            "obs_written": self.obs_written,
+            "obs_capacity": self.obs_capacity,
+            "capacity": self.capacity,
+            "frames": self.frames.state_dict(),
+            "transitions": self.transitions.state_dict(),
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        if sd["obs_capacity"] != self.obs_capacity or sd["capacity"] != self.capacity:
+            raise ValueError("replay buffer capacity changed since the checkpoint")
+        self.frames.load_state_dict(sd["frames"])
+        self.transitions.load_state_dict(sd["transitions"])
+        self.obs_written = sd["obs_written"]

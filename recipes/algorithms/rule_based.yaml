@@ -1,0 +1,6 @@
+# Scripted baseline: fly to the optimal breach point, dodge when too close (no learning).
+algo:
+  name: rule_based
+  learn: false
+  actor: rule_based
+  dodge: true

@@ -1,0 +1,89 @@
+# Defaults every recipe starts from (the paper's hyperparameter table where it has one).
+# A recipe is base.yaml <- algorithms/<algo>.yaml <- scales/<n>v<n>.yaml <- key=value overrides,
+# merged in OmegaConf struct mode: a key that is not declared here is an error.
+recipe: ???            # filled by the loader: <algo>_<n>v<n>
+seed: 0
+
+env:
+  n_defenders: 5
+  n_attackers: null    # null: as many attackers as defenders
+  num_envs: 64         # parallel games in one batched PerimeterDefenseEnv
+  kwargs: {}           # passed to PerimeterDefenseEnv(**kwargs); open (not struct)
+
+algo:
+  name: ???
+  learn: true          # false: scripted policy, evaluation only
+  actor: mlp           # emfac.registry.ACTORS
+  critic_input: local  # emfac.registry.CRITIC_INPUTS
+  loss: td3            # emfac.registry.LOSSES
+  actor_update: simultaneous  # emfac.registry.ACTOR_UPDATES
+  aux_losses: []       # emfac.registry.AUX_LOSSES, run after every critic update
+  mlp: per_agent       # per_agent (batched matmul) | multiagent_mlp (TorchRL MultiAgentMLP)
+  hidden: [128, 128]
+  activation: relu
+  exploration_noise: 0.1
+  policy_noise: 0.2
+  noise_clip: 0.5
+  num_qvalue_nets: 2
+  vmap_critics: true   # TD3: vmap over the twin critics (false: TorchRL's plain loop)
+  policy_delay: 2      # TD3 delayed policy (and target) updates
+  loss_function: l2
+  dodge: true          # rule_based only
+  emfac:               # EMFAC and its ablations (docs/emfac.md)
+    high_action_dim: 4
+    attention_rate: 0.3
+    min_keep: 1
+    neighbour_radius: null
+    divide_by_count: false
+    detach_mean_action: true
+    type_encoding: onehot
+    encoder_hidden: [128, 128]
+    decoder_hidden: [128, 128]
+    attention_hidden: [32]
+    decoder_own_action: false
+    lr: 0.001
+    freeze_after: 5000
+    every: 1
+    huber_delta: 1.0
+  mean_field:          # mtmfac, emfac_wo_emf (docs/algorithms.md)
+    n_types: 16
+    detach_mean_action: true
+    neighbour_radius: null
+
+trainer:
+  total_frames: 200000
+  frames_per_batch: 1024     # frames collected between two rounds of updates
+  updates_per_batch: 64      # gradient updates per collected batch (1 per 16 frames)
+  init_random_frames: 2560   # uniform random actions first
+  learning_starts: 2560      # no update before the buffer holds this many frames
+  batch_size: 256
+  buffer_size: 100000
+  gamma: 0.99
+  tau: 0.005
+  actor_lr: 0.0005
+  critic_lr: 0.001
+  max_grad_norm: null
+  max_wall_time_s: null      # stop (evaluate, checkpoint, summarise) after this much training time
+  num_threads: null          # torch.set_num_threads; null leaves the default
+  progress: true
+
+eval:
+  episodes: 32
+  num_envs: 32
+  seed: 1000003              # the same for every recipe and training seed
+  every_frames: 20000
+  max_steps: 2000
+
+checkpoint:
+  every_frames: 20000
+  save_buffer: true          # false: on resume the buffer starts empty and refills
+
+logger:
+  backend: csv               # csv | wandb (TorchRL loggers)
+  project: emfac
+  online: false              # wandb runs offline unless this is true
+  every_frames: 2048         # one metrics.csv row per this many frames
+
+run:
+  root: runs
+  id: null                   # null: <date>-<time>-s<seed>

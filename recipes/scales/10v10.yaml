@@ -1,0 +1,6 @@
+# 10 defenders against 10 attackers.
+env:
+  n_defenders: 10
+  num_envs: 64   # parallel games: more games make a frame cheaper (docs/trainer.md)
+trainer:
+  total_frames: 500000

@@ -1,0 +1,6 @@
+# 5 defenders against 5 attackers.
+env:
+  n_defenders: 5
+  num_envs: 64   # parallel games: more games make a frame cheaper (docs/trainer.md)
+trainer:
+  total_frames: 200000

@@ -1,0 +1,85 @@
+import json
+from pathlib import Path
+
+import pytest
+from test_trainer_common import TINY, game  # noqa: F401
+
+from emfac.cli import main
+from emfac.recipes import RecipeError, compose, list_recipes
+
+ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3"]
+SCALES = [2, 5, 10, 20, 30, 50]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("n", SCALES)
+def test_every_recipe_resolves(algo, n):
+    cfg = compose(f"{algo}_{n}v{n}")
+    assert cfg.env.n_defenders == n
+    assert cfg.algo.name == algo
+    assert cfg.recipe == f"{algo}_{n}v{n}"
+    assert f"{algo}_{n}v{n}" in list_recipes()
+
+
+def test_paper_hyperparameters_are_the_defaults():
+    cfg = compose("matd3_10v10")
+    t, a = cfg.trainer, cfg.algo
+    assert (t.buffer_size, t.batch_size, t.gamma, t.critic_lr, t.actor_lr) == (
+        100000, 256, 0.99, 1e-3, 5e-4)
+    assert (a.exploration_noise, a.policy_noise, list(a.hidden), a.activation) == (
+        0.1, 0.2, [128, 128], "relu")
+
+
+def test_overrides_apply():
+    cfg = compose("matd3_10v10", ["seed=3", "trainer.total_frames=20000", "env.n_defenders=7"])
+    assert (cfg.seed, cfg.trainer.total_frames, cfg.env.n_defenders) == (3, 20000, 7)
+
+
+@pytest.mark.parametrize("name,overrides,needle", [
+    ("itd3_5v5", ["trainer.totl_frames=10"], "trainer.totl_frames"),
+    ("itd3_5v5", ["nope=1"], "nope"),
+    ("dqn_5v5", [], "unknown recipe 'dqn_5v5'"),
+    ("itd3_5x5", [], "not of the form <n>v<n>"),
+    ("itd3_5v6", [], "same positive number"),
+    ("itd3_5v5", ["trainer.total_frames=0"], "trainer.total_frames"),
+])
+def test_bad_input_is_a_clear_error(name, overrides, needle):
+    with pytest.raises(RecipeError) as e:
+        compose(name, overrides)
+    assert needle in str(e.value)
+    if name.startswith("itd3_5v5"):
+        assert "itd3_5v5" in str(e.value)
+
+
+@pytest.mark.parametrize("argv", [
+    ["train", "itd3_5v5", "trainer.totl_frames=10"],
+    ["train", "nosuchalgo_5v5"],
+    ["train", "itd3_five"],
+    ["train", "itd3_5v5", "trainer.total_frames=0"],
+    ["train", "itd3_5v5", "env.kwargs.no_such_field=1"],
+    ["train", "rule_based_2v2", "trainer.total_frames=-5"],
+])
+def test_cli_bad_input_exit_2_and_writes_nothing(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("emfac: error:")
+    assert not Path("runs").exists()
+
+
+def test_cli_recipes_lists_all(capsys):
+    assert main(["recipes"]) == 0
+    out = capsys.readouterr().out.split()
+    for a in ALGOS:
+        for n in SCALES:
+            assert f"{a}_{n}v{n}" in out
+
+
+def test_cli_train_and_eval(capsys):
+    assert main(["train", "itd3_2v2", *TINY]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    run = Path(summary["run_dir"])
+    assert (run / "config.yaml").exists() and (run / "checkpoints" / "last.pt").exists()
+    assert main(["eval", str(run), "eval.episodes=6"]) == 0
+    ev = json.loads(capsys.readouterr().out)
+    assert ev["episodes"] == 6 and 0 <= ev["success_rate"] <= 1
+    assert json.loads((run / "eval_summary.json").read_text())["episodes"] == 6

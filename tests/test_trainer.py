@@ -1,0 +1,159 @@
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from test_trainer_common import TINY, game  # noqa: F401
+
+from emfac.envs import env_info
+from emfac.recipes import compose
+from emfac.registry import CRITIC_INPUTS
+from emfac.trainer import Trainer, resume_run, start_run
+
+ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3"]
+
+
+def rows(run: Path):
+    with open(run / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("n", [2, 5])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_recipe_end_to_end(algo, n):
+    trainer = start_run(compose(f"{algo}_{n}v{n}", TINY))
+    summary = trainer.train()
+    run = trainer.run_dir
+    on_disk = json.loads((run / "summary.json").read_text())
+    assert on_disk == json.loads(json.dumps(summary))
+    for k in ("success_rate", "collision_rate", "test_reward", "frames", "wall_time_s"):
+        assert k in on_disk
+    assert 0 <= on_disk["success_rate"] <= 1 and 0 <= on_disk["collision_rate"] <= 1
+    assert (run / "config.yaml").exists() and (run / "checkpoints" / "last.pt").exists()
+    if algo == "rule_based":
+        assert on_disk["frames"] == 0
+    else:
+        assert on_disk["frames"] == 128 and on_disk["updates"] > 0
+        frames = [int(r["frames"]) for r in rows(run)]
+        assert frames == [32, 64, 96, 128]
+
+
+class Killed(Exception):
+    pass
+
+
+def test_resume_continues_frames_and_metrics_exactly():
+    ref = start_run(compose("matd3_2v2", TINY + ["run.id=ref"]))
+    ref.train()
+    ref_frames = [r["frames"] for r in rows(ref.run_dir)]
+
+    trainer = start_run(compose("matd3_2v2", TINY + ["run.id=killed"]))
+
+    def kill(t):
+        if t.frames == 64:
+            raise Killed
+
+    trainer.hooks["checkpoint"].append(kill)
+    with pytest.raises(Killed):
+        trainer.train()
+    run = trainer.run_dir
+    assert not (run / "summary.json").exists()
+    # simulate rows written after the checkpoint, before the kill: they must be dropped
+    with open(run / "metrics.csv", "a") as f:
+        f.write("96,0,0,0,0,0,,,,,,,,\n")
+    resumed = resume_run(run)
+    assert resumed.frames == 0  # not loaded until train()
+    summary = resumed.train(resume=True)
+    assert summary["frames"] == 128
+    got = rows(run)
+    assert [r["frames"] for r in got] == ref_frames
+    assert len({r["frames"] for r in got}) == len(got)
+    updates = [int(r["updates"]) for r in got]
+    assert updates == sorted(updates)
+    assert [int(r["updates"]) for r in rows(ref.run_dir)] == updates
+
+
+def test_resume_via_cli(capsys):
+    from emfac.cli import main
+
+    trainer = start_run(compose("itd3_2v2", TINY + ["run.id=k"]))
+    trainer.hooks["checkpoint"].append(lambda t: (_ for _ in ()).throw(Killed()))
+    with pytest.raises(Killed):
+        trainer.train()
+    assert main(["train", "--resume", str(trainer.run_dir)]) == 0
+    assert json.loads(capsys.readouterr().out)["frames"] == 128
+    assert main(["train", "--resume", "no/such/run"]) == 2
+
+
+def _trainer(algo, n=2):
+    return Trainer(compose(f"{algo}_{n}v{n}", TINY))
+
+
+def _fill(trainer, steps=16):
+    with torch.no_grad():
+        td = trainer.env.rollout(steps, trainer.explore, break_when_any_done=False)
+    trainer.buffer.extend(td)
+
+
+@pytest.mark.parametrize("algo", ["itd3", "maddpg"])
+def test_parameters_are_per_agent(algo):
+    tr = _trainer(algo, 3)
+    _fill(tr)
+    for _ in range(4):
+        tr.update()
+    obs = torch.randn(1, tr.info["obs_dim"]).expand(3, -1)  # the same input for every agent
+    with torch.no_grad():
+        out = tr.actor.module(obs.unsqueeze(0))[0]
+    assert not torch.allclose(out[0], out[1]) and not torch.allclose(out[1], out[2])
+    # and the stacked weights are agent-major with one slice per agent
+    w = tr.actor.module.net[0].weight
+    assert w.shape[0] == 3 and not torch.equal(w[0], w[1])
+
+
+def _flat(tdp):
+    return {k: v.detach().clone() for k, v in tdp.items(True, True)}
+
+
+@pytest.mark.parametrize("algo", ["itd3", "iddpg"])
+def test_target_networks_soft_update(algo):
+    tr = _trainer(algo)
+    _fill(tr)
+    tau = tr.cfg.trainer.tau
+    m = tr.loss.module
+    names = [n for n in ("actor_network_params", "qvalue_network_params", "value_network_params")
+             if hasattr(m, n)]
+    assert len(names) == 2
+    before = {n: _flat(getattr(m, "target_" + n)) for n in names}
+    for _ in range(tr.loss.policy_delay - 1):  # TD3: no target move before the delayed step
+        tr.update()
+        for n in names:
+            after = _flat(getattr(m, "target_" + n))
+            assert all(torch.equal(after[k], before[n][k]) for k in after)
+    tr.update()
+    for n in names:
+        src, got = _flat(getattr(m, n)), _flat(getattr(m, "target_" + n))
+        for k in got:
+            expect = before[n][k] * (1 - tau) + src[k] * tau
+            assert torch.allclose(got[k], expect, atol=1e-7), (n, k)
+        assert any(not torch.equal(got[k], before[n][k]) for k in got)
+
+
+@pytest.mark.parametrize("n", [2, 5])
+@pytest.mark.parametrize("name", ["local", "global"])
+def test_critic_input_shapes(name, n):
+    cfg = compose(f"itd3_{n}v{n}", TINY)
+    tr = Trainer(cfg)
+    info = env_info(tr.env)
+    builder = CRITIC_INPUTS[name](info, cfg)
+    td = tr.env.reset()
+    td = tr.env.rand_action(td)
+    x = builder(td)["defenders", "critic_input"]
+    obs_dim, S, A = info["obs_dim"], info["state_dim"], info["action_dim"]
+    assert obs_dim == 3 * n + 9
+    expect = obs_dim + A if name == "local" else S + n * A
+    assert builder.out_dim == expect
+    assert x.shape == (4, n, expect)
+    if name == "global":  # every agent sees the same state and joint action
+        assert torch.equal(x[:, 0], x[:, -1])
+        assert torch.equal(x[..., S:][:, 0], td["defenders", "action"].flatten(-2))
