@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
-
 import torch
 
-from . import env_bench
+from . import algo_bench, env_bench, train_bench
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--batches", default="1,64,256")
-    parser.add_argument("--only", choices=["env", "train"], default=None)
+    parser.add_argument("--only", choices=["env", "train", "algos"], default=None)
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: torch's choice, the machine's cores)")
     args = parser.parse_args(argv)
@@ -23,10 +21,13 @@ def main(argv=None) -> None:
     batches = tuple(int(b) for b in args.batches.split(","))
     if args.only in (None, "env"):
         env_bench.run(batches=batches, device=args.device)
-    if args.only in (None, "train") and importlib.util.find_spec("benchmarks.train_bench"):
-        from . import train_bench
-
-        train_bench.main()
+    if args.only in (None, "train"):
+        train_bench.main([] if args.threads is None else ["--threads", str(args.threads)])
+    if args.only in (None, "algos"):
+        # EMFAC's overhead over ITD3 (training and frozen) at 20 per side, and the
+        # sequential update's cost (HATD3) at 10, 20 and 50 per side
+        algo_bench.run(scales=(20,))
+        algo_bench.run(scales=(10, 50), variants=["itd3", "matd3", "hatd3"])
     if args.device == "cpu" and torch.cuda.is_available():
         print("(a GPU is present: rerun with --device cuda --batches 256,1024,4096)")
 
