@@ -278,7 +278,8 @@ def _cfg(n, name):
     return OmegaConf.create({
         "algo": {"critic_input": name, "mlp": "per_agent", "hidden": [16, 16], "activation": "relu",
                  "num_qvalue_nets": 2, "policy_noise": 0.2, "noise_clip": 0.5,
-                 "loss_function": "l2", "policy_delay": 1, "emfac": SMALL},
+                 "loss_function": "l2", "policy_delay": 1, "vmap_critics": True,
+                 "emfac": SMALL},
         "trainer": {"gamma": 0.99},
     })
 
