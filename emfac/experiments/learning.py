@@ -88,23 +88,35 @@ def _curve_rows(results):
 
 
 def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test reward"):
+    """One thin line per seed (runs stopped by wall time end at different frames), the
+    seed mean where the seeds share evaluation points."""
     plt = pyplot()
     fig, axes = plt.subplots(1, len(scales), figsize=(4.2 * len(scales), 3.3), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, scale in zip(axes[0], scales):
-        by_algo = defaultdict(lambda: defaultdict(list))
+        runs = defaultdict(list)
         for c in curves:
             if c["scale"] == scale:
-                by_algo[c["algo"]][c["frames"]].append(c[metric])
-        for algo, pts in sorted(by_algo.items()):
-            f = np.array(sorted(pts))
-            m = np.array([np.mean(pts[x]) for x in f])
-            s = np.array([np.std(pts[x]) for x in f])
-            ax.plot(f, m, label=algo)
-            ax.fill_between(f, m - s, m + s, alpha=0.2)
+                runs[(c["algo"], c["seed"], c["setting"])].append((c["frames"], c[metric]))
+        algos = sorted({k[0] for k in runs})
+        for i, algo in enumerate(algos):
+            color = colors[i % len(colors)]
+            shared = defaultdict(list)
+            for (a, _, _), pts in runs.items():
+                if a != algo:
+                    continue
+                pts.sort()
+                ax.plot(*zip(*pts), color=color, alpha=0.35, linewidth=0.8)
+                for f, v in pts:
+                    shared[f].append(v)
+            n_seeds = max(len(v) for v in shared.values())
+            xs = sorted(f for f, v in shared.items() if len(v) == n_seeds)
+            ax.plot(xs, [np.mean(shared[f]) for f in xs], color=color, marker="o",
+                    markersize=3, label=f"{algo} ({n_seeds} seeds)")
         ax.set_title(f"{scale}v{scale}")
         ax.set_xlabel("frames")
         ax.set_ylabel(ylabel)
-    axes[0][-1].legend(fontsize=7)
+        ax.legend(fontsize=7)
     save_png(fig, path)
 
 
@@ -252,3 +264,48 @@ def ablation(cfg, out: Path) -> None:
     save_png(fig, out / "ablation.png")
     write_markdown(out / "summary.md", _summary(f"Ablation at {scale}v{scale}", cfg, final,
                                                 _COLS, "![ablation](ablation.png)"))
+
+
+def curves_from_run_dirs(run_dirs) -> tuple[list[dict], list[dict]]:
+    """Evaluation curves and final summaries of finished ``runs/<recipe>/<id>/`` folders."""
+    import csv
+    import json
+
+    curves, finals = [], []
+    for d in map(Path, run_dirs):
+        s = json.loads((d / "summary.json").read_text())
+        algo, scale = s["recipe"].rsplit("_", 1)
+        tags = {"algo": algo, "scale": int(scale.split("v")[0]), "seed": s["seed"], "setting": ""}
+        with open(d / "metrics.csv", newline="") as f:
+            for r in csv.DictReader(f):
+                if r.get("eval_test_reward"):
+                    curves.append({**tags, "frames": float(r["frames"]),
+                                   **{k: float(r[k]) for k in ("eval_test_reward",
+                                                               "eval_success_rate",
+                                                               "eval_collision_rate")}})
+        finals.append({**tags, **{k: s.get(k) for k in ("success_rate", "collision_rate",
+                                                         "test_reward", "wall_time_s",
+                                                         "frames")}})
+    return curves, finals
+
+
+def main(argv=None) -> None:
+    """``python -m emfac.experiments.learning RUN_DIR... --out PNG``: curves of finished runs."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=main.__doc__)
+    p.add_argument("run_dirs", nargs="+")
+    p.add_argument("--out", required=True)
+    a = p.parse_args(argv)
+    curves, finals = curves_from_run_dirs([d for d in a.run_dirs
+                                           if (Path(d) / "summary.json").exists()])
+    scales = sorted({c["scale"] for c in curves})
+    out = Path(a.out)
+    _plot_curves(curves, scales, out)
+    _plot_curves(curves, scales, out.with_name(out.stem + "_success.png"),
+                 metric="eval_success_rate", ylabel="success rate")
+    print(markdown_table(_aggregate(finals), _COLS))
+
+
+if __name__ == "__main__":
+    main()
