@@ -6,7 +6,6 @@ import time
 
 import numpy as np
 import torch
-
 from perimeter_defense import GROUP, PerimeterDefenseEnv
 
 from .loop_env import LoopEnv

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from perimeter_defense.dynamics import ACCELERATION, MISSILE, VELOCITY, dynamics_table
 
 
@@ -25,7 +24,7 @@ class LoopEnv:
         c = env.cfg
         self.cfg, self.n, self.m = c, env.n_defenders, env.n_attackers
         self.table = dynamics_table()
-        g = lambda x: x.detach().cpu().numpy().astype(np.float64).copy()  # noqa: E731
+        g = lambda x: x.detach().cpu().numpy().astype(np.float64).copy()
         self.d_pos, self.d_vel, self.d_rate = g(env.d_pos), g(env.d_vel), g(env.d_rate)
         self.d_yaw, self.d_pitch, self.d_dist = g(env.d_yaw), g(env.d_pitch), g(env.d_dist)
         self.d_type = env.d_type.cpu().numpy().copy()

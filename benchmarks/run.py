@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+
 import torch
 
 from . import algo_bench, env_bench, train_bench

@@ -4,9 +4,6 @@ import math
 
 import pytest
 import torch
-from tensordict import TensorDict
-from torchrl.envs.utils import check_env_specs
-
 from perimeter_defense import GROUP, PerimeterDefenseEnv, RuleBasedPolicy, dynamics_table
 from perimeter_defense.dynamics import (
     ACCELERATION,
@@ -19,6 +16,8 @@ from perimeter_defense.dynamics import (
     update_heading,
     update_velocity,
 )
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 20, 50])

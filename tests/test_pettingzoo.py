@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test
-
 from perimeter_defense import parallel_env
+from pettingzoo.test import parallel_api_test
 
 
 @pytest.mark.parametrize("n", [1, 3])
@@ -21,7 +20,7 @@ def test_agents_leave_when_done_and_metrics_arrive_at_the_end():
     while env.agents:
         n_before = len(env.agents)
         actions = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
-        obs, rew, term, trunc, infos = env.step(actions)
+        obs, _, term, trunc, infos = env.step(actions)
         gone = [a for a in obs if term[a] or trunc[a]]
         assert len(env.agents) == n_before - len(gone)
         seen_fewer |= 0 < len(env.agents) < 4

@@ -129,4 +129,4 @@ def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
 
 __all__ = ["GROUP_KEYS", "OffPolicyLoss", "ddpg_loss", "td3_loss"]
 
-import emfac.losses.representation  # noqa: E402,F401  (registers the EMFAC aux loss)
+import emfac.losses.representation  # noqa: F401  (registers the EMFAC aux loss)

@@ -22,6 +22,6 @@ __all__ = [
 ]
 
 # the recipes' other parts register themselves in emfac.registry on import
-import emfac.modules.emfac_critic_inputs  # noqa: E402,F401
-import emfac.modules.mean_field  # noqa: E402,F401
-import emfac.updates  # noqa: E402,F401
+import emfac.modules.emfac_critic_inputs
+import emfac.modules.mean_field
+import emfac.updates  # noqa: F401

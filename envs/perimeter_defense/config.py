@@ -127,7 +127,7 @@ class GameConfig:
                 )
 
     @classmethod
-    def from_kwargs(cls, **config) -> "GameConfig":
+    def from_kwargs(cls, **config) -> GameConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(config) - names)
         if unknown:

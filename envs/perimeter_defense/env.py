@@ -178,7 +178,7 @@ class PerimeterDefenseEnv(EnvBase):
 
     def _allocate(self, E: int) -> None:
         n, m, dev = self.n_defenders, self.n_attackers, self.device
-        z = lambda *s: torch.zeros(*s, device=dev)  # noqa: E731
+        z = lambda *s: torch.zeros(*s, device=dev)
         self.d_pos, self.d_vel, self.d_rate = z(E, n, 3), z(E, n, 3), z(E, n, 2)
         self.d_yaw, self.d_pitch = z(E, n), z(E, n)
         self.d_type = torch.zeros(E, n, dtype=torch.long, device=dev)
@@ -277,7 +277,7 @@ class PerimeterDefenseEnv(EnvBase):
         it most).
         """
         cost = payoff.detach().to("cpu", torch.float64).numpy()
-        k, n, m = cost.shape
+        k = cost.shape[0]
         d_target = cost.argmin(axis=2)
         a_defender = cost.argmin(axis=1)
         for e in range(k):
@@ -460,7 +460,6 @@ class PerimeterDefenseEnv(EnvBase):
 
     def _output(self, reward, pair=None) -> TensorDictBase:
         B, n = self.batch_size, self.n_defenders
-        E = self.n_envs
         if pair is None:
             pair = self._pair_features()
         truncated = (self.steps >= self.cfg.max_steps) & ~self.terminated

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from tensordict import TensorDict
 
 from .env import GROUP, PerimeterDefenseEnv
 
@@ -32,14 +29,20 @@ class PerimeterDefenseParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._td = None
         self.render_mode = None
+        # one space object per agent, returned every time (the PettingZoo API test checks)
+        self._observation_spaces = {
+            a: spaces.Box(-np.inf, np.inf, shape=(self._env.obs_dim,), dtype=np.float32)
+            for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32) for a in self.possible_agents
+        }
 
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent):
-        return spaces.Box(-np.inf, np.inf, shape=(self._env.obs_dim,), dtype=np.float32)
+        return self._observation_spaces[agent]
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent):
-        return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        return self._action_spaces[agent]
 
     def state(self) -> np.ndarray:
         return self._td["state"].cpu().numpy()
