@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import csv
 import io
-import os
-import tempfile
 from pathlib import Path
+
+from perimeter_defense.render import save_figure
 
 from emfac.trainer import atomic_write
 
@@ -49,10 +49,6 @@ def pyplot():
 
 
 def save_png(fig, path: Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    """Write the figure atomically (the renderer's writer), then free it."""
+    save_figure(fig, str(path))
     pyplot().close(fig)
