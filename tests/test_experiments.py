@@ -61,13 +61,22 @@ def test_learning_experiments_at_smoke_budget(tmp_path, name, extra):
 def test_an_interrupted_experiment_resumes_its_finished_runs(tmp_path):
     args = ["budget=smoke", "workers=1", f"out={tmp_path}", "algos=[itd3]"]
     run_experiment("main_results", args)
-    job = next((tmp_path / "jobs").iterdir())
+    job = next((tmp_path / "jobs").glob("*.json"))
     first = json.loads(job.read_text())
     stamp = job.stat().st_mtime_ns
     run_experiment("main_results", args)
     assert job.stat().st_mtime_ns == stamp  # not run again
-    assert len(list((tmp_path / "runs").rglob("summary.json"))) == 1
+    assert len(list((tmp_path / "jobs" / "runs").rglob("summary.json"))) == 1
     assert json.loads(job.read_text())["run_dir"] == first["run_dir"]
+
+
+def test_experiments_sharing_a_job_store_train_a_run_once(tmp_path):
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "algos=[itd3]"]
+    run_experiment("main_results", [*common, f"out={tmp_path / 'main'}"])
+    run_experiment("runtime", [*common, f"out={tmp_path / 'runtime'}"])
+    assert len(list((store / "runs").rglob("summary.json"))) == 1
+    assert len(_rows(tmp_path / "runtime" / "runtime.csv")) == 1
 
 
 def test_ray_launcher_runs_a_smoke_experiment(tmp_path):
@@ -75,7 +84,7 @@ def test_ray_launcher_runs_a_smoke_experiment(tmp_path):
     out = run_experiment("main_results", ["budget=smoke", "launcher=ray", f"out={tmp_path}",
                                            "algos=[itd3]"])
     _outputs(out)
-    assert len(list((out / "jobs").iterdir())) == 1
+    assert len(list((out / "jobs").glob("*.json"))) == 1
 
 
 @pytest.mark.parametrize("name, overrides, match", [

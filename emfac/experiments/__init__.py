@@ -7,9 +7,13 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
   an hour at most), ``paper`` (the paper's scales and seeds, for a bigger machine);
 - ``launcher``: ``local`` (a process pool sized to the machine) or ``ray``; ``workers``;
 - ``out``: the output folder (default ``reports/<name>``);
+- ``jobs``: the job store (default ``reports/jobs``, shared by every experiment, so ``rates``
+  and ``runtime`` reuse ``main_results``' runs and ``ablation`` its EMFAC and MTMFAC runs;
+  ``<out>/jobs`` when ``out`` is given);
 - the experiment's own keys (see each experiment's ``DEFAULTS``).
 
-Training runs are jobs cached under ``<out>/jobs/``: an interrupted experiment resumes.
+Training runs are jobs cached in the job store by recipe and overrides: an interrupted
+experiment resumes, and a run two experiments need is trained once.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from emfac.registry import Registry
 
 EXPERIMENTS = Registry("experiment")
 BUDGETS = ("smoke", "local", "paper")
-COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "seed": 0}
+COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "jobs": None,
+          "seed": 0}
 
 
 class ExperimentError(ValueError):
@@ -63,6 +68,8 @@ def make_config(name: str, overrides: Sequence[str] = ()):
     value = OmegaConf.to_container(cfg, resolve=True)
     if value["budget"] not in BUDGETS:
         raise ExperimentError(f"budget must be one of {BUDGETS}, got {value['budget']!r}")
+    if cfg.jobs is None:
+        cfg.jobs = str(Path(cfg.out) / "jobs") if cfg.out else str(Path("reports") / "jobs")
     cfg.out = cfg.out or str(Path("reports") / name)
     return cfg
 

@@ -16,21 +16,27 @@ from . import experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 from .runner import Job, run_jobs
 
+# the paper's Section V-B algorithms, and EMFAC w/o EMF so that one grid holds every baseline
 PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
-               "emfac"]
+               "emfac_wo_emf", "emfac"]
 ABLATION_ALGOS = ["emfac", "emfac_wo_att_s", "emfac_wo_att_a", "emfac_wo_att_as", "emfac_wo_emf",
                   "mtmfac"]
 
-# What each budget trains: scales, seeds, frames per run and the overrides that make it fit.
+# What each budget trains: scales, seeds, frames per run, the overrides that make it fit, the
+# scale of the ablation and sensitivity runs, and the sensitivity sweep (its seeds, dims, k).
 _SMOKE = ["env.num_envs=2", "trainer.frames_per_batch=64", "trainer.init_random_frames=64",
           "trainer.learning_starts=64", "trainer.updates_per_batch=2", "trainer.batch_size=32",
           "eval.episodes=2", "eval.num_envs=2", "eval.every_frames=0",
           "checkpoint.every_frames=0", "logger.every_frames=64", "env.kwargs.max_steps=40"]
 BUDGETS = {
-    "smoke": dict(scales=[2], seeds=[0], frames=192, overrides=_SMOKE, big_scale=3),
-    "local": dict(scales=[5, 10], seeds=[0, 1, 2], frames=60_000, overrides=[], big_scale=10),
+    "smoke": dict(scales=[2], seeds=[0], frames=192, overrides=_SMOKE, big_scale=3,
+                  sweep_seeds=[0], dims=[2, 4], rates=[0.0, 0.3]),
+    "local": dict(scales=[5, 10], seeds=[0, 1, 2], frames=60_000,
+                  overrides=["eval.every_frames=10000"], big_scale=10,
+                  sweep_seeds=[0, 1], dims=[2, 4, 8, 12], rates=[0.0, 0.3, 0.6, 1.0]),
     "paper": dict(scales=[10, 20, 30, 50], seeds=[0, 1, 2, 3, 4], frames=1_000_000,
-                  overrides=[], big_scale=20),
+                  overrides=[], big_scale=20, sweep_seeds=[0, 1, 2, 3, 4],
+                  dims=[2, 4, 6, 8, 10, 12], rates=[0.0, 0.2, 0.4, 0.6, 0.8, 1.0]),
 }
 
 
@@ -51,7 +57,8 @@ def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
 
 
 def _run(cfg, jobs, out):
-    return run_jobs(jobs, out, launcher=cfg.launcher, workers=cfg.workers)
+    return run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers,
+                    desc=Path(out).name)
 
 
 def _final_rows(results):
@@ -205,7 +212,7 @@ def _settings_experiment(cfg, out, title, settings, xlabel, fname):
     b = BUDGETS[cfg.budget]
     scale = b["big_scale"]
     jobs = [job("emfac", scale, seed, cfg.budget, extra=ov, tag=str(x))
-            for x, ov in settings for seed in b["seeds"]]
+            for x, ov in settings for seed in b["sweep_seeds"]]
     results = _run(cfg, jobs, out)
     for r, j in zip(results, jobs):  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
         r["tags"] = j.tags
@@ -225,12 +232,13 @@ def _settings_experiment(cfg, out, title, settings, xlabel, fname):
     return final
 
 
-@experiment("sensitivity", {"dims": [2, 4, 6, 8, 10, 12],
-                            "rates": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]})
+@experiment("sensitivity", {"dims": None, "rates": None})
 def sensitivity(cfg, out: Path) -> None:
-    """EMFAC's sensitivity to the high-level action dimension (k = 0.3) and to k (dim 4)."""
-    dims = list(cfg.dims) if cfg.budget != "smoke" else [2, 4]
-    ks = list(cfg.rates) if cfg.budget != "smoke" else [0.0, 0.3]
+    """EMFAC's sensitivity to the high-level action dimension (k = 0.3) and to k (dim 4).
+
+    ``dims`` and ``rates`` default to the budget's sweep (``BUDGETS``)."""
+    dims = list(cfg.dims or BUDGETS[cfg.budget]["dims"])
+    ks = list(cfg.rates or BUDGETS[cfg.budget]["rates"])
     a = _settings_experiment(cfg, out, "dim", [
         (d, (f"algo.emfac.high_action_dim={d}", "algo.emfac.attention_rate=0.3")) for d in dims],
         "high-level action dimension", "high_level_dim")

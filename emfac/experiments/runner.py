@@ -1,8 +1,9 @@
 """Independent training jobs (algorithm x scale x seed) run by a launcher, resumable.
 
-A job's result is ``<out>/jobs/<key>.json`` (the run's ``summary.json`` plus its metrics
-rows); a job whose result file exists is not run again, so an interrupted experiment resumes
-its finished runs instead of redoing them. ``launcher=local`` runs the jobs in a pool of
+A job's result is ``<store>/<key>.json`` (the run's ``summary.json`` plus its metrics rows;
+the run folders are under ``<store>/runs/``); a job whose result file exists is not run again,
+so an interrupted experiment resumes its finished runs instead of redoing them, and
+experiments that share a store share the runs they both need. ``launcher=local`` runs the jobs in a pool of
 processes sized to the machine (one torch thread each); ``launcher=ray`` runs each job as a
 Ray task (Ray starts itself on this machine, or joins a cluster through ``RAY_ADDRESS``).
 """
@@ -58,20 +59,20 @@ def default_workers() -> int:
     return max(1, (os.cpu_count() or 1))
 
 
-def run_jobs(jobs: list[Job], out: Path, launcher: str = "local", workers: int | None = None,
-             progress: bool = True) -> list[dict]:
+def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
+             workers: int | None = None, progress: bool = True, desc: str = "runs") -> list[dict]:
     """Run what is not finished yet; return every job's result, in the order of ``jobs``."""
     from tqdm import tqdm
 
-    out = Path(out)
-    (out / "jobs").mkdir(parents=True, exist_ok=True)
-    runs_root = str(out / "runs")
-    todo = [j for j in jobs if not (out / "jobs" / f"{j.key}.json").exists()]
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run", desc=out.name,
+    store_dir = Path(store_dir)
+    store_dir.mkdir(parents=True, exist_ok=True)
+    runs_root = str(store_dir / "runs")
+    todo = list({j.key: j for j in jobs if not (store_dir / f"{j.key}.json").exists()}.values())
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run", desc=desc,
                disable=not progress)
 
     def store(result):
-        atomic_write(out / "jobs" / f"{result['key']}.json", json.dumps(result) + "\n")
+        atomic_write(store_dir / f"{result['key']}.json", json.dumps(result) + "\n")
         bar.update(1)
 
     try:
@@ -93,7 +94,7 @@ def run_jobs(jobs: list[Job], out: Path, launcher: str = "local", workers: int |
             raise ValueError(f"unknown launcher {launcher!r}; known: local, ray")
     finally:
         bar.close()
-    return [json.loads((out / "jobs" / f"{j.key}.json").read_text()) for j in jobs]
+    return [json.loads((store_dir / f"{j.key}.json").read_text()) for j in jobs]
 
 
 def _run_ray(jobs: list[Job], runs_root: str, store) -> None:
