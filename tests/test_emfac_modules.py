@@ -250,6 +250,30 @@ def test_frozen_modules_get_no_gradient_and_do_not_change():
         sum(rep.losses(batch(5)).values()).backward()
 
 
+def test_observation_side_is_reused_only_while_obs_and_attention_are_unchanged():
+    n = 5
+    c = components(n)
+    b = batch(n)
+    obs = b[OBS].clone()
+    first = c.observation_side(obs, True, True)
+    assert c.observation_side(obs, True, True) is first  # same tensor, same f_att: reused
+    assert c.observation_side(obs.clone(), True, True) is not first  # another tensor
+    fresh = lambda: c.observation_side(obs, True, True)
+    assert c.observation_side(obs, False, False) is not fresh()  # another variant
+    kept = fresh()
+    obs[..., default_layout(n)["others"]] *= 0.5  # in place: the version counter moves
+    moved = fresh()
+    assert moved is not kept and not torch.allclose(moved[0], kept[0])
+    # a representation step changes f_att: the weights are recomputed, and match a fresh
+    # computation with the new parameters
+    RepresentationLoss(c, lr=0.1, freeze_after=None)(b)
+    after = fresh()
+    assert after is not moved and not torch.allclose(after[1], moved[1])
+    with torch.no_grad():
+        w = topk_softmax(c.attention.scores(obs), 0.3, c.neighbourhood.mask(obs))
+    torch.testing.assert_close(after[0], c.neighbourhood.weight_observation(obs, w))
+
+
 def test_every_and_state_dict_roundtrip():
     c = components(3)
     rep = RepresentationLoss(c, freeze_after=10, every=2)

@@ -157,3 +157,32 @@ def test_critic_input_shapes(name, n):
     if name == "global":  # every agent sees the same state and joint action
         assert torch.equal(x[:, 0], x[:, -1])
         assert torch.equal(x[..., S:][:, 0], td["defenders", "action"].flatten(-2))
+
+
+@pytest.mark.parametrize("algo", ["itd3", "matd3", "emfac", "hatd3"])
+def test_value_loss_equals_torchrl_td3_loss(algo):
+    """The builder-once value loss is TorchRL's TD3Loss.value_loss, number for number."""
+    from torchrl.objectives import TD3Loss
+
+    tr = _trainer(algo, 3)
+    _fill(tr)
+    m = tr.loss.module
+    assert m._split_critic()
+    td = tr.buffer.sample()
+    if algo == "hatd3":  # the team critic's targets
+        from emfac.updates import add_team_targets
+        td = add_team_targets(td)
+    torch.manual_seed(5)
+    ours, meta = m.value_loss(td)
+    torch.manual_seed(5)
+    stock, stock_meta = TD3Loss.value_loss(m, td)
+    torch.testing.assert_close(ours, stock)
+    torch.testing.assert_close(meta["pred_value"], stock_meta["pred_value"])
+    torch.testing.assert_close(meta["next_state_value"], stock_meta["next_state_value"])
+    # and the gradients reaching the critic are the same
+    g1 = torch.autograd.grad(ours, list(m.qvalue_network_params.values(True, True)))
+    torch.manual_seed(5)
+    g2 = torch.autograd.grad(TD3Loss.value_loss(m, td)[0],
+                             list(m.qvalue_network_params.values(True, True)))
+    for a, b in zip(g1, g2):
+        torch.testing.assert_close(a, b)

@@ -11,7 +11,11 @@ from dataclasses import dataclass
 
 import torch
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import step_mdp
 from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
+from torchrl.objectives.utils import distance_loss
+
+from emfac.modules.critic_inputs import CriticInputBuilder
 
 from emfac.modules.critics import STATE_ACTION_VALUE
 from emfac.registry import LOSSES
@@ -64,12 +68,69 @@ def _params(module, name):
 
 
 class TD3LossQ1Actor(TD3Loss):
-    """TorchRL's TD3Loss whose actor loss evaluates only the first critic.
+    """TorchRL's TD3Loss, same losses, two costs removed (docs/trainer.md, profile):
 
-    TD3's actor maximises Q1 alone; the stock ``actor_loss`` runs both twin critics (and
-    backpropagates through both) and keeps ``[0]``. Same value, about half the critic
-    work of the actor step (docs/trainer.md, profile).
+    * the actor loss evaluates only the first critic: TD3's actor maximises Q1 alone, and the
+      stock ``actor_loss`` runs (and backpropagates through) both twin critics to keep ``[0]``;
+    * the value loss runs the critic-input builder (``qvalue_network[0]``) once per step
+      outside the ``vmap`` over the twin critics. The stock loss expands the tensordict to
+      ``num_qvalue_nets`` copies and vmaps the whole critic, so the builder ran on every copy,
+      and the EMFAC builder's top-k and scatter have no batching rule (5x slower under vmap).
+      The builder has no parameters, so the twins see the same input either way.
     """
+
+    def _make_vmap(self):
+        super()._make_vmap()
+        qnet = self.qvalue_network
+
+        def heads(td, params):  # the critic after its input builder
+            with params.to_module(qnet, preserve_module_state=False):
+                for module in qnet.module[1:]:
+                    td = module(td)
+                return td
+
+        self._vmap_qvalue_heads = torch.vmap(heads, (0, 0), randomness=self.vmap_randomness)
+
+    def _split_critic(self) -> bool:
+        q = self.qvalue_network
+        return (not self.deactivate_vmap and hasattr(q, "module")
+                and isinstance(q.module[0], CriticInputBuilder))
+
+    def _twin_values(self, td, params):
+        """``(num_qvalue_nets, *B, ...)`` state-action values of ``td`` under ``params``."""
+        td = self.qvalue_network.module[0](td.select(*self.qvalue_network.in_keys, strict=False))
+        td = td.expand(self.num_qvalue_nets, *td.batch_size)
+        return self._vmap_qvalue_heads(td, params).get(self.tensor_keys.state_action_value)
+
+    def value_loss(self, tensordict):
+        if not self._split_critic():
+            return super().value_loss(tensordict)
+        # TorchRL's TD3Loss.value_loss (0.15) with the critic input built once per step
+        weights = self._maybe_get_priority_weight(tensordict)
+        tensordict = tensordict.clone(False)
+        act = tensordict.get(self.tensor_keys.action)
+        noise = (torch.randn_like(act) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
+        with torch.no_grad():
+            next_td = step_mdp(tensordict).select(*self.actor_network.in_keys, strict=False)
+            with self.target_actor_network_params.to_module(self.actor_network,
+                                                            preserve_module_state=False):
+                next_td = self.actor_network(next_td)
+            next_action = (next_td.get(self.tensor_keys.action) + noise).clamp(
+                self.min_action, self.max_action)
+            next_td.set(self.tensor_keys.action, next_action)
+            next_q = self._twin_values(next_td, self.target_qvalue_network_params).squeeze(-1)
+        next_target_qvalue = next_q.min(0)[0]
+        tensordict.set(("next", self.tensor_keys.state_action_value),
+                       next_target_qvalue.unsqueeze(-1))
+        current_qvalue = self._twin_values(tensordict, self.qvalue_network_params).squeeze(-1)
+        target_value = self.value_estimator.value_estimate(tensordict).squeeze(-1)
+        td_error = (current_qvalue - target_value).pow(2)
+        loss_qval = distance_loss(current_qvalue, target_value.expand_as(current_qvalue),
+                                  loss_function=self.loss_function).sum(0)
+        metadata = {"td_error": td_error, "next_state_value": next_target_qvalue.detach(),
+                    "pred_value": current_qvalue.detach(), "target_value": target_value.detach()}
+        loss_qval = self._reduce_loss(loss_qval, tensordict=tensordict, weights=weights)
+        return loss_qval, metadata
 
     def actor_loss(self, tensordict):
         weights = self._maybe_get_priority_weight(tensordict)

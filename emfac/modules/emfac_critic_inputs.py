@@ -42,7 +42,7 @@ from emfac.modules.high_level_action import (
     HighLevelActionEncoder,
     Neighbourhood,
     StateDecoder,
-    mean_over_neighbours,
+    others_index,
     types_from_obs,
 )
 from emfac.registry import CRITIC_INPUTS
@@ -110,6 +110,8 @@ class EMFACComponents(nn.Module):
         self.attention = AgentAttention(self.neighbourhood, obs_dim, o["attention_hidden"])
         self.reward_decoder = RewardDecoder(obs_dim, action_dim, o["decoder_hidden"])
         self.uses_attention = False  # set by a builder that weights by attention
+        self._others = others_index(n_agents)
+        self._obs_cache = None
 
     @classmethod
     def from_info(cls, info: dict, cfg=None) -> EMFACComponents:
@@ -136,19 +138,44 @@ class EMFACComponents(nn.Module):
         return topk_softmax(self.attention.scores(obs), float(self.options["attention_rate"]),
                             self.neighbourhood.mask(obs), int(self.options["min_keep"]))
 
+    def observation_side(self, obs: torch.Tensor, weighted_obs: bool,
+                         weighted_mean: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """The part of the critic input that depends on the observation alone (no grad):
+        ``s`` ``(*B, n, o)`` (s_hat_i or s_i) and the mixing matrix ``mix`` ``(*B, n, n)``
+        with ``ma = mix @ a_hat`` (row i: the top-k weights w'_ij, or 1/N_i on the
+        neighbours; 0 on the diagonal).
+
+        One TD3 update asks for it three times, twice with the same sampled observation (the
+        critic's current step and the actor's step); the last result is reused while the
+        observation tensor and f_att's parameters are unchanged (their version counters).
+        """
+        key = (weighted_obs, weighted_mean, obs._version,
+               tuple(p._version for p in self.attention.parameters()))
+        cached = self._obs_cache
+        if cached is not None and cached[0] is obs and cached[1] == key:
+            return cached[2]
+        with torch.no_grad():
+            o = self.options
+            mask = self.neighbourhood.mask(obs)
+            w = self.topk_weights(obs) if (weighted_obs or weighted_mean) else None
+            s = self.neighbourhood.weight_observation(obs, w) if weighted_obs else obs
+            count = mask.sum(-1, keepdim=True).clamp(min=1).to(obs.dtype)
+            if weighted_mean:
+                row = w / count if o["divide_by_count"] else w
+            else:
+                row = mask.to(obs.dtype) / count
+            mix = row.new_zeros(*row.shape[:-1], self.n_agents)
+            idx = self._others.to(row.device).expand(*row.shape)
+            mix.scatter_(-1, idx, row)
+        self._obs_cache = (obs, key, (s, mix))  # holds obs, so its storage is not reused
+        return self._obs_cache[2]
+
     def critic_input(self, obs: torch.Tensor, action: torch.Tensor, weighted_obs: bool,
                      weighted_mean: bool) -> torch.Tensor:
-        o = self.options
+        s, mix = self.observation_side(obs, weighted_obs, weighted_mean)
         a_hat = self.encoder.encode_detached(action, self.types(obs))  # (*B, n, h)
-        mask = self.neighbourhood.mask(obs)
-        w = self.topk_weights(obs) if (weighted_obs or weighted_mean) else None
-        s = self.neighbourhood.weight_observation(obs, w) if weighted_obs else obs
-        src = a_hat.detach() if o["detach_mean_action"] else a_hat
-        if weighted_mean:
-            ma = mean_over_neighbours(src, w, mask, bool(o["divide_by_count"]))
-        else:
-            ma = mean_over_neighbours(src, None, mask)
-        return torch.cat([s, a_hat, ma], -1)
+        src = a_hat.detach() if self.options["detach_mean_action"] else a_hat
+        return torch.cat([s, a_hat, mix @ src], -1)
 
 
 class EMFACCriticInput(CriticInputBuilder):
