@@ -432,3 +432,16 @@ def test_plugins_snippet_runs(capsys):
     code = re.search(r"```python\n(.*?)```", text, re.DOTALL).group(1)
     exec(compile(code, "docs/plugins.md", "exec"), {"__name__": "plugins_snippet"})  # noqa: S102
     assert "8 updates" in capsys.readouterr().out
+
+
+def test_attention_scores_equal_the_scorer_on_each_pair():
+    """The split first layer is the scorer MLP applied to [triple_ik, own_i], pair by pair."""
+    n = 4
+    c = components(n)
+    obs, _ = synthetic_obs(8, n, torch.Generator().manual_seed(3))
+    nb = c.neighbourhood
+    tri, own = nb.triples(obs), nb.own(obs)
+    want = torch.stack([torch.stack([c.attention.scorer(torch.cat([tri[:, i, k], own[:, i]], -1))
+                                     .squeeze(-1) for k in range(n - 1)], -1)
+                        for i in range(n)], -2)
+    torch.testing.assert_close(c.attention.scores(obs), want)

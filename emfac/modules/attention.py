@@ -60,9 +60,11 @@ def topk_softmax(scores: torch.Tensor, rate: float, mask: torch.Tensor | None = 
     if K == 0:
         return torch.zeros_like(scores)
     s = scores.masked_fill(~mask, float("-inf"))
-    idx = s.topk(K, dim=-1).indices
-    keep = torch.zeros_like(mask).scatter(-1, idx, True) & mask
-    return masked_softmax(scores, keep)
+    top, idx = s.topk(K, dim=-1)
+    # softmax over the K kept scores only; a kept -inf (fewer neighbours than K) gets 0, and
+    # a row with no neighbour at all gets 0 everywhere (softmax of all -inf is NaN)
+    w = torch.softmax(top, -1).nan_to_num(0.0)
+    return torch.zeros_like(scores).scatter_(-1, idx, w)
 
 
 class AgentAttention(TensorDictModuleBase):
@@ -99,12 +101,13 @@ class AgentAttention(TensorDictModuleBase):
         first = self.scorer[0]
         w_t, w_u = first.weight[:, :OTHER_DIM], first.weight[:, OTHER_DIM:]
         own = torch.nn.functional.linear(self.nb.own(obs), w_u, first.bias)  # (*B, n, H)
-        H, m = own.shape[-1], tri.shape[-2]
-        flat = tri.reshape(-1, m, OTHER_DIM)
-        # one fused multiply-add over the n (n-1) pairs (the memory-bound part at 50 agents)
-        h = torch.baddbmm(own.reshape(-1, 1, H), flat, w_t.t().expand(flat.shape[0], -1, -1))
-        h = self.scorer[1:](h)  # (M, n-1, 1)
-        return h.reshape(tri.shape[:-1])
+        # one (pairs, 3) x (3, H) matmul over all n (n-1) pairs, then the own part added in
+        # place. The triples are a strided slice of the observation; without the reshape
+        # (a small copy) matmul falls back to one tiny gemm per row, 10-20x slower.
+        H = own.shape[-1]
+        h = (tri.reshape(-1, OTHER_DIM) @ w_t.t()).view(*tri.shape[:-1], H)  # (*B, n, n-1, H)
+        h += own.unsqueeze(-2)
+        return self.scorer[1:](h).squeeze(-1)
 
     def mask(self, obs: torch.Tensor) -> torch.Tensor:
         return self.nb.mask(obs)
