@@ -78,8 +78,8 @@ def run(scales=(20,), variants=None, rounds=8) -> list[dict]:
             ratio = int(tr.cfg.trainer.updates_per_batch) / int(tr.cfg.trainer.frames_per_batch)
             ms = 1e3 * (1 / f + ratio / u)
             base = base or ms
-            rows.append(dict(scale=n, algo=name, fps=f, ups=u, ms_per_frame=ms,
-                             vs_itd3=ms / base))
+            rows.append({"scale": n, "algo": name, "fps": f, "ups": u, "ms_per_frame": ms,
+                             "vs_itd3": ms / base})
             print(f"{n:>6} {name:<28} {f:>9.0f} {u:>10.1f} {ms:>9.3f} {ms / base:>7.2f}",
                   flush=True)
     return rows

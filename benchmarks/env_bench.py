@@ -59,7 +59,7 @@ def run(scales=(10, 20, 50), batches=(1, 64, 256), steps=50, device="cpu") -> li
         for b in batches:
             tensor = _tensor_rate(n, b, steps, device)
             loop = _loop_rate(n, b) if device == "cpu" else float("nan")
-            rows.append(dict(n=n, batch=b, tensor=tensor, loop=loop, ratio=tensor / loop))
+            rows.append({"n": n, "batch": b, "tensor": tensor, "loop": loop, "ratio": tensor / loop})
             print(f"{n:>4} {b:>6} {tensor:>14,.0f} {loop:>14,.0f} {tensor / loop:>8.1f}",
                   flush=True)
     return rows

@@ -229,14 +229,14 @@ def test_rule_based_defender_wins_some_and_loses_some():
 @pytest.mark.parametrize(
     "kwargs, field",
     [
-        (dict(n_defenders=0), "n_defenders"),
-        (dict(n_defenders=2, radius=0.0), "radius"),
-        (dict(n_defenders=2, attacker_speed=-1.0), "attacker_speed"),
-        (dict(n_defenders=2, speed_scale=float("nan")), "speed_scale"),
-        (dict(n_defenders=2, attacker_spawn=(0.5, 3.0)), "attacker_spawn"),
-        (dict(n_defenders=2, defender_spawn=(0.2, 1.5)), "defender_spawn"),
-        (dict(n_defenders=2, dynamics_types=(3, 16)), "dynamics_types"),
-        (dict(n_defenders=2, no_such_field=1), "no_such_field"),
+        ({"n_defenders": 0}, "n_defenders"),
+        ({"n_defenders": 2, "radius": 0.0}, "radius"),
+        ({"n_defenders": 2, "attacker_speed": -1.0}, "attacker_speed"),
+        ({"n_defenders": 2, "speed_scale": float("nan")}, "speed_scale"),
+        ({"n_defenders": 2, "attacker_spawn": (0.5, 3.0)}, "attacker_spawn"),
+        ({"n_defenders": 2, "defender_spawn": (0.2, 1.5)}, "defender_spawn"),
+        ({"n_defenders": 2, "dynamics_types": (3, 16)}, "dynamics_types"),
+        ({"n_defenders": 2, "no_such_field": 1}, "no_such_field"),
     ],
 )
 def test_bad_config_raises_clear_error(kwargs, field):

@@ -40,7 +40,7 @@ def nash_verification(cfg, out: Path) -> None:
     D = _random_defenders(n, gen)
     A, ok = zero_payoff_surface(D, 1.0, va, vd, directions=_upper_directions(n, gen))
     D, A = D[ok], A[ok]
-    kw = dict(radius=1.0, attacker_speed=va, defender_speed=vd, dt=0.01, capture_radius=0.02)
+    kw = {"radius": 1.0, "attacker_speed": va, "defender_speed": vd, "dt": 0.01, "capture_radius": 0.02}
     both = simulate_duel(D, A, **kw)
     line = simulate_duel(D, A, defender_policy="line", **kw)
     off = simulate_duel(D, A, attacker_policy="offset", attacker_offset=float(cfg.attacker_offset),

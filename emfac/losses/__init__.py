@@ -16,7 +16,6 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
 from emfac.modules.critic_inputs import CriticInputBuilder
-
 from emfac.modules.critics import STATE_ACTION_VALUE
 from emfac.registry import LOSSES
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import torch
 from gymnasium import spaces
@@ -18,7 +20,7 @@ class PerimeterDefenseParallelEnv(ParallelEnv):
     at the episode's end, the episode metrics.
     """
 
-    metadata = {"name": "perimeter_defense_v0", "render_modes": []}
+    metadata: ClassVar[dict] = {"name": "perimeter_defense_v0", "render_modes": []}
 
     def __init__(self, n_defenders: int = 5, n_attackers: int | None = None,
                  seed: int | None = None, **config):
