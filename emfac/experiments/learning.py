@@ -94,9 +94,11 @@ def _curve_rows(results):
     return rows
 
 
-def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test reward"):
+def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test reward",
+                 references=()):
     """One thin line per seed (runs stopped by wall time end at different frames), the
-    seed mean where the seeds share evaluation points."""
+    seed mean where the seeds share evaluation points; ``references`` (final rows of
+    policies that do not learn, e.g. the rule-based one) are dashed horizontal lines."""
     plt = pyplot()
     fig, axes = plt.subplots(1, len(scales), figsize=(4.2 * len(scales), 3.3), squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -120,6 +122,12 @@ def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test r
             xs = sorted(f for f, v in shared.items() if len(v) == n_seeds)
             ax.plot(xs, [np.mean(shared[f]) for f in xs], color=color, marker="o",
                     markersize=3, label=f"{algo} ({n_seeds} seeds)")
+        final_key = metric.removeprefix("eval_")
+        for r in references:
+            if r["scale"] == scale and r.get(final_key) is not None:
+                ax.axhline(r[final_key], color="0.4", linestyle="--", linewidth=1)
+                ax.annotate(r["algo"], (0, r[final_key]), xycoords=("axes fraction", "data"),
+                            fontsize=7, color="0.3", va="bottom")
         ax.set_title(f"{scale}v{scale}")
         ax.set_xlabel("frames")
         ax.set_ylabel(ylabel)
@@ -151,9 +159,14 @@ def main_results(cfg, out: Path) -> None:
     write_csv(out / "curves.csv", curves)
     final = _aggregate(_final_rows(results))
     write_csv(out / "final.csv", final)
-    _plot_curves(curves, b["scales"], out / "learning_curves.png")
-    write_markdown(out / "summary.md", _summary("Learning curves", cfg, final, _COLS,
-                                                "![curves](learning_curves.png)"))
+    learnt = {c["algo"] for c in curves}
+    refs = [r for r in _final_rows(results) if r["algo"] not in learnt and r["seed"] == 0]
+    _plot_curves(curves, b["scales"], out / "learning_curves.png", references=refs)
+    _plot_curves(curves, b["scales"], out / "success_curves.png", metric="eval_success_rate",
+                 ylabel="success rate", references=refs)
+    write_markdown(out / "summary.md", _summary(
+        "Learning curves", cfg, final, _COLS,
+        "![curves](learning_curves.png)\n![success](success_curves.png)"))
 
 
 @experiment("rates", {"algos": PAPER_ALGOS})
