@@ -277,11 +277,13 @@ def ablation(cfg, out: Path) -> None:
     final = _aggregate(_final_rows(results))
     write_csv(out / "ablation.csv", final)
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.3))
-    ax.bar([r["algo"] for r in final], [r["test_reward_mean"] for r in final],
-           yerr=[r["test_reward_std"] for r in final])
-    ax.set_ylabel("converged test reward")
-    ax.tick_params(axis="x", rotation=30)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    names = [r["algo"] for r in final]
+    for ax, metric in zip(axes, ("test_reward", "success_rate", "collision_rate")):
+        ax.bar(names, [r[f"{metric}_mean"] for r in final],
+               yerr=[r[f"{metric}_std"] for r in final], capsize=3)
+        ax.set_title(f"{metric.replace('_', ' ')} at {scale}v{scale}")
+        ax.tick_params(axis="x", rotation=35, labelsize=7)
     save_png(fig, out / "ablation.png")
     write_markdown(out / "summary.md", _summary(f"Ablation at {scale}v{scale}", cfg, final,
                                                 _COLS, "![ablation](ablation.png)"))
