@@ -7,10 +7,6 @@ import pytest
 import torch
 from test_trainer_common import TINY, game  # noqa: F401
 
-# until emfac/modules/__init__.py and emfac/losses/__init__.py import these (see docs/emfac.md,
-# "Integration"), register the EMFAC builders and the representation loss here
-import emfac.losses.representation
-import emfac.modules.emfac_critic_inputs  # noqa: F401
 from emfac.recipes import compose
 from emfac.trainer import resume_run, start_run
 
@@ -93,3 +89,22 @@ def test_base_yaml_block_for_the_lead(tmp_path, monkeypatch):
     trainer = start_run(compose("emfac_2v2", FAST + ["algo.emfac.freeze_after=3"]))
     trainer.train()
     assert trainer.aux_losses[0].steps == 3 and trainer.aux_losses[0].frozen
+
+
+def test_one_update_scores_each_observation_once():
+    """The critic step scores the next and the current observation; the actor step of the
+    same update reuses the current one (EMFACComponents.observation_side)."""
+    from emfac.trainer import Trainer
+
+    tr = Trainer(compose("emfac_5v5", FAST))
+    with torch.no_grad():
+        tr.buffer.extend(tr.env.rollout(8, tr.explore, break_when_any_done=False))
+    c, calls = tr.info["emfac"], []
+    scores = c.attention.scores
+    c.attention.scores = lambda obs: (calls.append(obs), scores(obs))[1]
+    for _ in range(2 * tr.loss.policy_delay):
+        calls.clear()
+        with_actor = (tr.updates + 1) % tr.loss.policy_delay == 0
+        tr.update()
+        # 2 in the critic input; the representation step scores the current one with grad
+        assert len(calls) == 3, (with_actor, len(calls))
