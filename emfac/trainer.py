@@ -209,12 +209,20 @@ class Trainer:
             text = "".join(",".join(r) + "\n" for r in keep)
             atomic_write(path, text)
         else:
-            atomic_write(path, ",".join(COLUMNS) + "\n")
+            atomic_write(path, ",".join(self.columns) + "\n")
         self._metrics_file = open(path, "a", newline="")  # noqa: SIM115 (closed in train)
-        self._metrics_csv = csv.DictWriter(self._metrics_file, COLUMNS, extrasaction="ignore")
+        self._metrics_csv = csv.DictWriter(self._metrics_file, self.columns,
+                                           extrasaction="ignore")
+
+    @property
+    def columns(self) -> list[str]:
+        """``COLUMNS`` and the losses the auxiliary losses report (their ``metric_keys``)."""
+        aux_losses = getattr(self, "aux_losses", [])  # none for a scripted policy
+        extra = [k for aux in aux_losses for k in getattr(aux, "metric_keys", ())]
+        return COLUMNS + [k for k in extra if k not in COLUMNS]
 
     def _write_row(self, row: dict) -> None:
-        self._metrics_csv.writerow({k: _fmt(row.get(k)) for k in COLUMNS})
+        self._metrics_csv.writerow({k: _fmt(row.get(k)) for k in self.columns})
         self._metrics_file.flush()
         self.rows += 1
         if self.logger is not None:
@@ -362,6 +370,7 @@ class _Window:
 
     def __init__(self):
         self.s, self.c, self.r, self.la, self.lc = [], [], [], [], []
+        self.aux = {}  # the auxiliary losses' outputs (e.g. the representation losses)
 
     def add(self, s, c, r):
         self.s.append(s.flatten())
@@ -372,12 +381,16 @@ class _Window:
         self.lc.append(out["loss_critic"])
         if "loss_actor" in out:
             self.la.append(out["loss_actor"])
+        for k, v in out.items():
+            if k not in ("loss_critic", "loss_actor"):
+                self.aux.setdefault(k, []).append(v)
 
     def pop(self) -> dict:
         m = lambda xs: torch.stack(xs).float().mean().item() if xs else None
         c = lambda xs: torch.cat(xs).float().mean().item() if xs else None
         out = {"train_success_rate": c(self.s), "train_collision_rate": c(self.c),
-               "train_reward": c(self.r), "loss_actor": m(self.la), "loss_critic": m(self.lc)}
+               "train_reward": c(self.r), "loss_actor": m(self.la), "loss_critic": m(self.lc),
+               **{k: m(v) for k, v in self.aux.items()}}
         self.__init__()
         return out
 

@@ -108,3 +108,16 @@ def test_one_update_scores_each_observation_once():
         tr.update()
         # 2 in the critic input; the representation step scores the current one with grad
         assert len(calls) == 3, (with_actor, len(calls))
+
+
+def test_representation_losses_are_logged_until_frozen():
+    import csv
+
+    tr = start_run(compose("emfac_2v2", [*FAST, "algo.emfac.freeze_after=10"]))
+    tr.train()
+    with open(tr.run_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    state = [r["loss_state_decoder"] for r in rows]
+    assert "loss_reward_decoder" in rows[0]
+    assert any(v and float(v) > 0 for v in state)  # logged while training
+    assert state[-1] == ""  # frozen after 10 steps: nothing more to log

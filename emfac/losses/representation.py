@@ -32,7 +32,12 @@ NEXT_REWARD = ("next", "defenders", "reward")
 
 
 class RepresentationLoss(nn.Module):
-    """Args:
+    """E_a, D_s, f_att and D_R trained on replay samples (Algorithm 1's alternation).
+
+    Its losses appear in the trainer's ``metrics.csv`` under ``metric_keys`` (empty once
+    frozen).
+
+    Args:
         components: the shared :class:`EMFACComponents` (E_a, D_s, f_att, D_R).
         lr: Adam learning rate.
         freeze_after: steps before freezing (``None``: never freeze; ``0``: frozen at once).
@@ -41,6 +46,8 @@ class RepresentationLoss(nn.Module):
             not use attention need not train f_att).
         huber_delta: the Huber loss's delta.
     """
+
+    metric_keys = ("loss_state_decoder", "loss_reward_decoder")
 
     def __init__(self, components: EMFACComponents, lr: float = 1e-3,
                  freeze_after: int | None = 5000, every: int = 1, train_encoder: bool = True,
