@@ -17,6 +17,12 @@ redrawn); with the default margin this does not happen unless episodes are short
 about 20 steps. TorchRL's own ``Collector(compact_obs=True)`` + ``NextStateReconstructor``
 does not fit uniform replay: with a random sampler the reconstructed next observation is
 mostly NaN, and it drops the terminal observation a truncated episode bootstraps from.
+
+Observation features (``add_obs_feature(key, fn)``): a fixed function of a stored
+observation (for example the attention weights of a frozen f_att) computed at most once per
+stored observation, lazily when a sample first needs it, kept beside the frame ring, and
+returned under ``key`` and ``("next", key)`` in every sample. A frame's entry is recomputed
+after the ring overwrites it. Registering is a promise that ``fn`` does not change.
 """
 from __future__ import annotations
 
@@ -44,6 +50,7 @@ class ObsOnceReplay:
             storage=LazyTensorStorage(self.capacity), sampler=RandomSampler(),
         )
         self.obs_written = 0  # global index of the next observation entry
+        self.features: dict = {}  # key -> _ObsFeature
 
     def __len__(self) -> int:
         return len(self.transitions)
@@ -53,7 +60,17 @@ class ObsOnceReplay:
         gidx = torch.arange(self.obs_written, self.obs_written + k)
         self.frames.set(gidx % self.obs_capacity, obs)
         self.obs_written += k
+        for feature in self.features.values():
+            feature.valid[gidx % self.obs_capacity] = False
         return gidx
+
+    def add_obs_feature(self, key, fn) -> None:
+        """Return ``fn(frames)`` under ``key`` (and ``("next", key)``) in every sample.
+
+        ``fn`` maps a TensorDict of stored observation entries (batch ``(k,)``, the keys of
+        ``OBS_KEYS``) to a tensor ``(k, ...)``; it runs without grad, once per stored entry.
+        """
+        self.features[key] = _ObsFeature(fn, self.obs_capacity)
 
     def extend(self, batch: TensorDict) -> None:
         """Add a collector batch of shape ``(E, T)`` (time last)."""
@@ -92,11 +109,16 @@ class ObsOnceReplay:
                 if tr.shape[0] >= bs:
                     break
             tr = tr[:bs]
-        obs = self.frames.get(tr["obs_index"] % self.obs_capacity)
-        nxt = self.frames.get(tr["next_index"] % self.obs_capacity)
+        pos, next_pos = tr["obs_index"] % self.obs_capacity, tr["next_index"] % self.obs_capacity
+        obs = self.frames.get(pos)
+        nxt = self.frames.get(next_pos)
         out = tr.exclude("obs_index", "next_index")
         out.update(obs)
         out["next"].update(nxt)
+        for key, feature in self.features.items():
+            feature.fill(self.frames, torch.cat([pos, next_pos]))
+            out.set(key, feature.values[pos])
+            out.set(("next", *((key,) if isinstance(key, str) else key)), feature.values[next_pos])
         return out
 
     # -- checkpointing (nested dicts of tensors: loadable with weights_only=True) ----------
@@ -115,3 +137,23 @@ class ObsOnceReplay:
         self.frames.load_state_dict(sd["frames"])
         self.transitions.load_state_dict(sd["transitions"])
         self.obs_written = sd["obs_written"]
+
+
+class _ObsFeature:
+    """``fn`` of each stored observation entry, computed on first use (see the module doc)."""
+
+    def __init__(self, fn, capacity: int):
+        self.fn = fn
+        self.values: torch.Tensor | None = None
+        self.valid = torch.zeros(capacity, dtype=torch.bool)
+
+    def fill(self, frames, positions: torch.Tensor) -> None:
+        todo = positions[~self.valid[positions]].unique()
+        if todo.numel() == 0:
+            return
+        with torch.no_grad():
+            new = self.fn(frames.get(todo))
+        if self.values is None:
+            self.values = new.new_zeros(self.valid.shape[0], *new.shape[1:])
+        self.values[todo] = new
+        self.valid[todo] = True

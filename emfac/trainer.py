@@ -111,6 +111,9 @@ class Trainer:
         self.actor_opt = make_optimizer(self.loss.actor_params, cfg.trainer.actor_lr)
         self.critic_opt = make_optimizer(self.loss.critic_params, cfg.trainer.critic_lr)
         self.actor_update = ACTOR_UPDATES.get_or_raise(cfg.algo.actor_update)(self)
+        steps_per_batch = cfg.trainer.frames_per_batch // cfg.env.num_envs
+        self.buffer = ObsOnceReplay(
+            cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"])
         self.aux_losses = [AUX_LOSSES.get_or_raise(n)(self) for n in cfg.algo.aux_losses]
         sigma = float(cfg.algo.exploration_noise)
         self.noise = AdditiveGaussianModule(
@@ -118,9 +121,6 @@ class Trainer:
             annealing_num_steps=1, action_key=("defenders", "action"),
         )
         self.explore = TensorDictSequential(self.actor, self.noise)
-        steps_per_batch = cfg.trainer.frames_per_batch // cfg.env.num_envs
-        self.buffer = ObsOnceReplay(
-            cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"])
 
     def clip(self, params):
         if self.cfg.trainer.max_grad_norm:

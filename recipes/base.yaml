@@ -45,6 +45,7 @@ algo:
     freeze_after: 5000
     every: 1
     huber_delta: 1.0
+    cache_frozen_attention: true  # once frozen, the replay stores f_att's top-k per frame
   mean_field:          # mtmfac, emfac_wo_emf (docs/algorithms.md)
     n_types: 16
     detach_mean_action: true

@@ -121,3 +121,45 @@ def test_representation_losses_are_logged_until_frozen():
     assert "loss_reward_decoder" in rows[0]
     assert any(v and float(v) > 0 for v in state)  # logged while training
     assert state[-1] == ""  # frozen after 10 steps: nothing more to log
+
+
+@pytest.mark.parametrize("algo", ["emfac", "emfac_wo_att_s", "emfac_wo_att_a"])
+def test_frozen_attention_stored_in_the_replay_gives_the_same_losses(algo):
+    """Once f_att is frozen the replay serves its top-k weights per stored frame; the critic
+    input, and so the losses, are the same as computing them, and no update scores again."""
+    from emfac.modules.attention import WEIGHTS
+    from emfac.trainer import Trainer
+
+    tr = Trainer(compose(f"{algo}_5v5", [*FAST, "algo.emfac.freeze_after=0"]))
+    with torch.no_grad():
+        tr.buffer.extend(tr.env.rollout(8, tr.explore, break_when_any_done=False))
+    assert WEIGHTS in tr.buffer.features
+    td = tr.buffer.sample()
+    assert ("next", *WEIGHTS) in td.keys(True)
+    m = tr.loss.module
+    torch.manual_seed(0)
+    with_stored = m.value_loss(td)[0]
+    torch.manual_seed(0)
+    computed = m.value_loss(td.exclude(WEIGHTS, ("next", *WEIGHTS)))[0]
+    torch.testing.assert_close(with_stored, computed)
+    torch.testing.assert_close(m.actor_loss(td)[0],
+                               m.actor_loss(td.exclude(WEIGHTS, ("next", *WEIGHTS)))[0])
+    feature = tr.buffer.features[WEIGHTS]
+    feature.fill(tr.buffer.frames, torch.arange(tr.buffer.obs_written))  # every frame stored
+    c, calls = tr.info["emfac"], []
+    scores = c.attention.scores
+    c.attention.scores = lambda obs: (calls.append(obs), scores(obs))[1]
+    for _ in range(3):
+        tr.update()
+    assert calls == []
+
+
+def test_attention_is_not_stored_while_training_or_when_disabled():
+    from emfac.trainer import Trainer
+
+    assert Trainer(compose("emfac_5v5", FAST)).buffer.features == {}
+    assert Trainer(compose("emfac_5v5", [*FAST, "algo.emfac.freeze_after=0",
+                                         "algo.emfac.cache_frozen_attention=false"])
+                   ).buffer.features == {}
+    assert Trainer(compose("emfac_wo_att_as_5v5", [*FAST, "algo.emfac.freeze_after=0"])
+                   ).buffer.features == {}  # its critic uses no attention

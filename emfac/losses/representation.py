@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from emfac.modules.attention import attention_reward_loss
+from emfac.modules.attention import WEIGHTS, attention_reward_loss
 from emfac.modules.emfac_critic_inputs import EMFACComponents
 from emfac.modules.high_level_action import ACTION, OBS, mean_over_neighbours
 from emfac.registry import AUX_LOSSES
@@ -45,13 +45,14 @@ class RepresentationLoss(nn.Module):
         train_encoder / train_attention: which half to train (an ablation whose critic does
             not use attention need not train f_att).
         huber_delta: the Huber loss's delta.
+        on_freeze: called once when the modules freeze (also when a frozen state is loaded).
     """
 
     metric_keys = ("loss_state_decoder", "loss_reward_decoder")
 
     def __init__(self, components: EMFACComponents, lr: float = 1e-3,
                  freeze_after: int | None = 5000, every: int = 1, train_encoder: bool = True,
-                 train_attention: bool = True, huber_delta: float = 1.0,
+                 train_attention: bool = True, huber_delta: float = 1.0, on_freeze=None,
                  obs_key=OBS, action_key=ACTION, next_obs_key=NEXT_OBS, reward_key=NEXT_REWARD):
         super().__init__()
         self.components = components
@@ -59,6 +60,7 @@ class RepresentationLoss(nn.Module):
         self.every = max(1, int(every))
         self.train_encoder, self.train_attention = bool(train_encoder), bool(train_attention)
         self.huber_delta = float(huber_delta)
+        self.on_freeze, self._announced = on_freeze, False
         self.keys = {"obs": obs_key, "action": action_key, "next_obs": next_obs_key, "reward": reward_key}
         params = []
         if self.train_encoder:
@@ -79,6 +81,9 @@ class RepresentationLoss(nn.Module):
     def freeze(self) -> None:
         for p in self.components.parameters():
             p.requires_grad_(False)
+        if self.on_freeze is not None and not self._announced:
+            self._announced = True
+            self.on_freeze()
 
     # -- the two losses -------------------------------------------------------------------------
     def state_loss(self, obs, action, next_obs) -> torch.Tensor:
@@ -145,10 +150,17 @@ def emfac_representation(trainer) -> RepresentationLoss:
     """
     comps = EMFACComponents.get_or_create(trainer.info, trainer.cfg)
     o = comps.options
+
+    def store_frozen_attention():
+        # f_att no longer changes: its top-k weights are a fixed function of a stored
+        # observation, so the replay computes them once per frame instead of twice per update
+        if comps.uses_attention and o["cache_frozen_attention"]:
+            trainer.buffer.add_obs_feature(WEIGHTS, lambda f: comps.topk_weights(f.get(OBS)))
+
     return RepresentationLoss(
         comps, lr=float(o["lr"]), freeze_after=o["freeze_after"], every=int(o["every"]),
         train_encoder=True, train_attention=comps.uses_attention,
-        huber_delta=float(o["huber_delta"]),
+        huber_delta=float(o["huber_delta"]), on_freeze=store_frozen_attention,
     )
 
 

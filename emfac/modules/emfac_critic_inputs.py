@@ -36,7 +36,13 @@ import torch
 from omegaconf import OmegaConf
 from torch import nn
 
-from emfac.modules.attention import AgentAttention, RewardDecoder, _SharedRef, topk_softmax
+from emfac.modules.attention import (
+    WEIGHTS,
+    AgentAttention,
+    RewardDecoder,
+    _SharedRef,
+    topk_softmax,
+)
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import (
     HighLevelActionEncoder,
@@ -64,6 +70,7 @@ DEFAULTS = {
     "freeze_after": 5000,          # representation updates before E_a, f_att are frozen; None: never
     "every": 1,                    # one representation update every `every` RL updates
     "huber_delta": 1.0,
+    "cache_frozen_attention": True,  # once frozen, the replay stores f_att's top-k per frame
 }
 
 
@@ -138,12 +145,16 @@ class EMFACComponents(nn.Module):
         return topk_softmax(self.attention.scores(obs), float(self.options["attention_rate"]),
                             self.neighbourhood.mask(obs), int(self.options["min_keep"]))
 
-    def observation_side(self, obs: torch.Tensor, weighted_obs: bool,
-                         weighted_mean: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    def observation_side(self, obs: torch.Tensor, weighted_obs: bool, weighted_mean: bool,
+                         weights: torch.Tensor | None = None
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
         """The part of the critic input that depends on the observation alone (no grad):
         ``s`` ``(*B, n, o)`` (s_hat_i or s_i) and the mixing matrix ``mix`` ``(*B, n, n)``
         with ``ma = mix @ a_hat`` (row i: the top-k weights w'_ij, or 1/N_i on the
         neighbours; 0 on the diagonal).
+
+        ``weights``: the top-k weights of ``obs`` when the caller has them (the replay's
+        stored ones once f_att is frozen); ``None`` computes them.
 
         One TD3 update asks for it three times, twice with the same sampled observation (the
         critic's current step and the actor's step); the last result is reused while the
@@ -157,7 +168,9 @@ class EMFACComponents(nn.Module):
         with torch.no_grad():
             o = self.options
             mask = self.neighbourhood.mask(obs)
-            w = self.topk_weights(obs) if (weighted_obs or weighted_mean) else None
+            w = None
+            if weighted_obs or weighted_mean:
+                w = weights if weights is not None else self.topk_weights(obs)
             s = self.neighbourhood.weight_observation(obs, w) if weighted_obs else obs
             count = mask.sum(-1, keepdim=True).clamp(min=1).to(obs.dtype)
             if weighted_mean:
@@ -171,8 +184,8 @@ class EMFACComponents(nn.Module):
         return self._obs_cache[2]
 
     def critic_input(self, obs: torch.Tensor, action: torch.Tensor, weighted_obs: bool,
-                     weighted_mean: bool) -> torch.Tensor:
-        s, mix = self.observation_side(obs, weighted_obs, weighted_mean)
+                     weighted_mean: bool, weights: torch.Tensor | None = None) -> torch.Tensor:
+        s, mix = self.observation_side(obs, weighted_obs, weighted_mean, weights)
         a_hat = self.encoder.encode_detached(action, self.types(obs))  # (*B, n, h)
         src = a_hat.detach() if self.options["detach_mean_action"] else a_hat
         return torch.cat([s, a_hat, mix @ src], -1)
@@ -187,7 +200,8 @@ class EMFACCriticInput(CriticInputBuilder):
 
     def __init__(self, components: EMFACComponents, weighted_obs: bool, weighted_mean: bool):
         super().__init__()
-        self.in_keys = [OBS, ACTION]
+        # WEIGHTS is optional: the replay provides it once f_att is frozen (add_obs_feature)
+        self.in_keys = [OBS, ACTION] + ([WEIGHTS] if (weighted_obs or weighted_mean) else [])
         self._ref = _SharedRef(components)
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
         self.out_dim = components.obs_dim + 2 * components.high_action_dim
@@ -200,7 +214,7 @@ class EMFACCriticInput(CriticInputBuilder):
 
     def build(self, td):
         return self.components.critic_input(td.get(OBS), td.get(ACTION), self.weighted_obs,
-                                            self.weighted_mean)
+                                            self.weighted_mean, td.get(WEIGHTS, None))
 
 
 VARIANTS = {
