@@ -102,14 +102,16 @@ def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test r
     plt = pyplot()
     fig, axes = plt.subplots(1, len(scales), figsize=(4.2 * len(scales), 3.3), squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    every_algo = sorted({c["algo"] for c in curves})  # one colour per algorithm in all panels
+    legend = {}
     for ax, scale in zip(axes[0], scales):
         runs = defaultdict(list)
         for c in curves:
             if c["scale"] == scale:
                 runs[(c["algo"], c["seed"], c["setting"])].append((c["frames"], c[metric]))
         algos = sorted({k[0] for k in runs})
-        for i, algo in enumerate(algos):
-            color = colors[i % len(colors)]
+        for algo in algos:
+            color = colors[every_algo.index(algo) % len(colors)]
             shared = defaultdict(list)
             for (a, _, _), pts in runs.items():
                 if a != algo:
@@ -120,18 +122,21 @@ def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test r
                     shared[f].append(v)
             n_seeds = max(len(v) for v in shared.values())
             xs = sorted(f for f, v in shared.items() if len(v) == n_seeds)
-            ax.plot(xs, [np.mean(shared[f]) for f in xs], color=color, marker="o",
-                    markersize=3, label=f"{algo} ({n_seeds} seeds)")
+            (line,) = ax.plot(xs, [np.mean(shared[f]) for f in xs], color=color, marker="o",
+                              markersize=3)
+            legend.setdefault(f"{algo} ({n_seeds} seeds)", line)
         final_key = metric.removeprefix("eval_")
         for r in references:
             if r["scale"] == scale and r.get(final_key) is not None:
                 ax.axhline(r[final_key], color="0.4", linestyle="--", linewidth=1)
-                ax.annotate(r["algo"], (0, r[final_key]), xycoords=("axes fraction", "data"),
-                            fontsize=7, color="0.3", va="bottom")
+                ax.annotate(r["algo"], (0.99, r[final_key]), ha="right", va="bottom",
+                            xycoords=("axes fraction", "data"), fontsize=7, color="0.3")
         ax.set_title(f"{scale}v{scale}")
         ax.set_xlabel("frames")
         ax.set_ylabel(ylabel)
-        ax.legend(fontsize=7)
+    fig.legend(list(legend.values()), list(legend), fontsize=7, loc="center left",
+               bbox_to_anchor=(1.0, 0.5), frameon=False)
+    fig.tight_layout()
     save_png(fig, path)
 
 
@@ -199,7 +204,8 @@ def runtime(cfg, out: Path) -> None:
     """Wall time per algorithm and scale (seconds per 1000 frames, training included)."""
     b, results = _grid(cfg, out, list(cfg.algos))
     rows = [{**r["tags"], "wall_time_s": r["wall_time_s"], "frames": r["frames"],
-             "s_per_kframe": 1000 * r["wall_time_s"] / max(1, r["frames"])} for r in results]
+             "s_per_kframe": 1000 * r["wall_time_s"] / r["frames"]}
+            for r in results if r["frames"]]  # a scripted policy trains nothing
     write_csv(out / "runtime.csv", rows)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.3))

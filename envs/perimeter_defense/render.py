@@ -70,6 +70,9 @@ def save_figure(fig, path: str) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".png", dir=os.path.dirname(os.path.abspath(path)))
     os.close(fd)
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a figure is for everyone
     os.replace(tmp, path)
 
 
