@@ -182,9 +182,16 @@ class Trainer:
         self.frames, self.episodes = sd["frames"], sd["episodes"]
         self.updates, self.rows, self.wall_time = sd["updates"], sd["rows"], sd["wall_time"]
         torch.set_rng_state(sd["torch_rng"])
-        self.actor.load_state_dict(sd["actor"])
+        try:
+            self.actor.load_state_dict(sd["actor"])
+            if self.learn:
+                self.loss.module.load_state_dict(sd["loss"])
+        except RuntimeError as e:
+            raise RuntimeError(
+                f"checkpoint {path} does not fit the networks of {self.cfg.recipe!r} (saved by "
+                f"another recipe or an older version of emfac?): {str(e).splitlines()[0]}"
+            ) from e
         if self.learn:
-            self.loss.module.load_state_dict(sd["loss"])
             self.actor_opt.load_state_dict(sd["actor_opt"])
             self.critic_opt.load_state_dict(sd["critic_opt"])
             self.noise.load_state_dict(sd["noise"])

@@ -96,3 +96,17 @@ def test_ray_launcher_runs_a_smoke_experiment(tmp_path):
 def test_bad_experiment_input(name, overrides, match):
     with pytest.raises(ExperimentError, match=match):
         make_config(name, overrides)
+
+
+def test_type_share_against_hand_cases():
+    from emfac.experiments.analysis import type_share
+
+    types = torch.tensor([0, 0, 1, 1])
+    same_means = torch.tensor([[1.0, 0], [-1, 0], [1, 0], [-1, 0]])
+    assert type_share(same_means, types) == 0.0
+    points = torch.tensor([[2.0, 1], [2, 1], [-2, 0], [-2, 0]])
+    assert abs(type_share(points, types) - 1.0) < 1e-6
+    # half and half: means +-1 per type, spread +-1 within: between 4, total 8
+    half = torch.tensor([[2.0], [0], [0], [-2]])
+    assert abs(type_share(half, types) - 0.5) < 1e-6
+    assert type_share(half * 37.0, types) == pytest.approx(0.5)  # scale-free

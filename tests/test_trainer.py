@@ -186,3 +186,11 @@ def test_value_loss_equals_torchrl_td3_loss(algo):
                              list(m.qvalue_network_params.values(True, True)))
     for a, b in zip(g1, g2):
         torch.testing.assert_close(a, b)
+
+
+def test_a_checkpoint_of_another_recipe_is_refused_clearly():
+    trainer = start_run(compose("itd3_2v2", TINY + ["run.id=a"]))
+    trainer.train()
+    other = Trainer(compose("matd3_2v2", TINY), trainer.run_dir)
+    with pytest.raises(RuntimeError, match="does not fit the networks of 'matd3_2v2'"):
+        other.load_checkpoint()

@@ -85,6 +85,7 @@ def high_level_actions(cfg, out: Path) -> None:
     with torch.no_grad():
         high = emf.encoder.encode(raw, ty)
     raw_var, high_var = raw.var(0).tolist(), high.var(0).tolist()
+    raw_eta, high_eta = type_share(raw, ty), type_share(high, ty)
     rows = [{"type": int(t), **{f"raw_{k}": float(v) for k, v in enumerate(r)},
              **{f"high_{k}": float(v) for k, v in enumerate(h)}} for t, r, h in zip(ty, raw, high)]
     write_csv(out / "actions.csv", rows)
@@ -99,17 +100,32 @@ def high_level_actions(cfg, out: Path) -> None:
                       fontsize=9)
     axes[0].legend(fontsize=7)
     save_png(fig, out / "high_level_actions.png")
-    table = [{"space": "raw", **{f"var_{k}": v for k, v in enumerate(raw_var)}},
-             {"space": "high-level", **{f"var_{k}": v for k, v in enumerate(high_var)}}]
+    table = [{"space": "raw", **{f"var_{k}": v for k, v in enumerate(raw_var)},
+              "type_share": raw_eta},
+             {"space": "high-level", **{f"var_{k}": v for k, v in enumerate(high_var)},
+              "type_share": high_eta}]
     write_markdown(out / "summary.md", f"""# High-level actions (5v5, types {types})
 
 `emfac experiment high_level_actions budget={cfg.budget}`; {len(raw)} live defender-steps of
 {cfg.episodes} deterministic episodes of the trained EMFAC. The paper reports raw variances 0.46
 and 3.59 against high-level 0.11 and 0.07 (its raw actions are not bounded to [-1, 1] as ours).
+Variances in two spaces compare only up to E_a's scale, which no loss fixes; `type_share` is
+scale-free: the share of the variance that the dynamics type explains (between-type sum of
+squares over the total). The paper's claim that E_a reduces the heterogeneity reads as a
+smaller type share in the high-level space.
 
 {markdown_table(table)}
 ![actions](high_level_actions.png)
 """)
+
+
+def type_share(x: torch.Tensor, types: torch.Tensor) -> float:
+    """Between-type sum of squares over the total, summed over the dims of ``x`` ``(N, d)``:
+    0 when every type has the same mean, 1 when each type is a single point."""
+    total = ((x - x.mean(0)) ** 2).sum()
+    between = sum(int((types == t).sum()) * ((x[types == t].mean(0) - x.mean(0)) ** 2).sum()
+                  for t in types.unique())
+    return float(between / total) if total > 0 else 0.0
 
 
 def _square(weights_row: torch.Tensor, n: int) -> torch.Tensor:
