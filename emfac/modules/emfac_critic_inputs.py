@@ -20,10 +20,12 @@ of shape ``(*B, n, obs_dim + 2 h)`` (h = ``high_action_dim``):
 | `emfac_wo_att_a`  | s_hat_i (top-k weighted)  | a_hat_i | (1/N_i) sum_{j in N(i)} a_hat_j |
 | `emfac_wo_att_as` | s_i (full observation)    | a_hat_i | (1/N_i) sum_{j in N(i)} a_hat_j |
 
-The builders read only ``("defenders", "observation")`` and ``("defenders", "action")``
-(the joint action, ``(*B, n, 2)``); the dynamics type is read back from the observation
-(index 8 = type / 15), so the next-step call inside ``TD3Loss`` (next observation, target
-actor's action) needs nothing the replay buffer does not store.
+The builders read ``("defenders", "observation")`` and ``("defenders", "action")`` (the
+joint action, ``(*B, n, 2)``); the dynamics type is read back from the observation (index 8 =
+type / 15), so the next-step call inside ``TD3Loss`` (next observation, target actor's
+action) needs nothing the replay buffer does not store. Once f_att is frozen the replay also
+serves its top-k weights per stored frame under ``("defenders", "attention_weights")``
+(``cache_frozen_attention``); a builder that finds them there uses them instead of scoring.
 
 Gradients: f_att runs under ``no_grad``. E_a runs with *detached parameters*: the critic's
 loss never reaches E_a's weights, but the actor's loss still differentiates through
