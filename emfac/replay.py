@@ -118,7 +118,7 @@ class ObsOnceReplay:
         for key, feature in self.features.items():
             feature.fill(self.frames, torch.cat([pos, next_pos]))
             out.set(key, feature.values[pos])
-            out.set(("next", *((key,) if isinstance(key, str) else key)), feature.values[next_pos])
+            out["next"].set(key, feature.values[next_pos])
         return out
 
     # -- checkpointing (nested dicts of tensors: loadable with weights_only=True) ----------

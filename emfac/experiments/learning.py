@@ -30,13 +30,13 @@ _SMOKE = ["env.num_envs=2", "trainer.frames_per_batch=64", "trainer.init_random_
           "checkpoint.every_frames=0", "logger.every_frames=64", "env.kwargs.max_steps=40"]
 BUDGETS = {
     "smoke": {"scales": [2], "seeds": [0], "frames": 192, "overrides": _SMOKE, "big_scale": 3,
-                  "sweep_seeds": [0], "dims": [2, 4], "rates": [0.0, 0.3]},
+              "sweep_seeds": [0], "dims": [2, 4], "rates": [0.0, 0.3]},
     "local": {"scales": [5, 10], "seeds": [0, 1, 2], "frames": 60_000,
-                  "overrides": ["eval.every_frames=10000"], "big_scale": 10,
-                  "sweep_seeds": [0, 1], "dims": [2, 4, 8, 12], "rates": [0.0, 0.3, 0.6, 1.0]},
+              "overrides": ["eval.every_frames=10000"], "big_scale": 10,
+              "sweep_seeds": [0, 1], "dims": [2, 4, 8, 12], "rates": [0.0, 0.3, 0.6, 1.0]},
     "paper": {"scales": [10, 20, 30, 50], "seeds": [0, 1, 2, 3, 4], "frames": 1_000_000,
-                  "overrides": [], "big_scale": 20, "sweep_seeds": [0, 1, 2, 3, 4],
-                  "dims": [2, 4, 6, 8, 10, 12], "rates": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]},
+              "overrides": [], "big_scale": 20, "sweep_seeds": [0, 1, 2, 3, 4],
+              "dims": [2, 4, 6, 8, 10, 12], "rates": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]},
 }
 
 

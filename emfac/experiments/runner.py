@@ -3,7 +3,8 @@
 A job's result is ``<store>/<key>.json`` (the run's ``summary.json`` plus its metrics rows;
 the run folders are under ``<store>/runs/``); a job whose result file exists is not run again,
 so an interrupted experiment resumes its finished runs instead of redoing them, and
-experiments that share a store share the runs they both need. ``launcher=local`` runs the jobs in a pool of
+experiments that share a store share the runs they both need. ``launcher=local`` runs the
+jobs in a pool of
 processes sized to the machine (one torch thread each); ``launcher=ray`` runs each job as a
 Ray task (Ray starts itself on this machine, or joins a cluster through ``RAY_ADDRESS``).
 """
