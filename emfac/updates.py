@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torchrl.objectives import ValueEstimators
 
 from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
 from emfac.modules.mlp import ACTIVATIONS, PerAgentLinear, PerAgentMLP
@@ -302,16 +301,10 @@ def add_team_targets(td):
 
 
 def _team_offpolicy(loss, value_loss, actor_loss, critic_name, cfg):
-    from emfac.losses import OffPolicyLoss, _params
+    from emfac.losses import offpolicy
 
-    loss.set_keys(**TEAM_KEYS)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
-    return OffPolicyLoss(
-        module=loss, value_loss=lambda td: value_loss(add_team_targets(td))[0],
-        actor_loss=lambda td: actor_loss(td)[0],
-        actor_params=_params(loss, "actor_network_params"),
-        critic_params=_params(loss, critic_name), policy_delay=cfg.algo.policy_delay,
-    )
+    return offpolicy(loss, lambda td: value_loss(add_team_targets(td)), actor_loss, critic_name,
+                     TEAM_KEYS, cfg)
 
 
 @LOSSES.register("td3_team")

@@ -66,6 +66,21 @@ def _params(module, name):
     return list(getattr(module, name).values(True, True))
 
 
+def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg) -> OffPolicyLoss:
+    """Give a TorchRL loss the group's keys and a TD(0) estimator, and wrap it for the trainer:
+    ``value_loss`` / ``actor_loss`` are the loss's own methods (returning ``(loss, info)``)."""
+    loss.set_keys(**keys)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
+    return OffPolicyLoss(
+        module=loss,
+        value_loss=lambda td: value_loss(td)[0],
+        actor_loss=lambda td: actor_loss(td)[0],
+        actor_params=_params(loss, "actor_network_params"),
+        critic_params=_params(loss, critic_params),
+        policy_delay=cfg.algo.policy_delay,
+    )
+
+
 class TD3LossQ1Actor(TD3Loss):
     """TorchRL's TD3Loss, same losses, two costs removed (docs/trainer.md, profile):
 
@@ -152,16 +167,8 @@ def td3_loss(actor, qvalue, action_spec, cfg, cls=TD3LossQ1Actor) -> OffPolicyLo
         policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function=a.loss_function,
         deactivate_vmap=not a.vmap_critics,
     )
-    loss.set_keys(**GROUP_KEYS)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
-    return OffPolicyLoss(
-        module=loss,
-        value_loss=lambda td: loss.value_loss(td)[0],
-        actor_loss=lambda td: loss.actor_loss(td)[0],
-        actor_params=_params(loss, "actor_network_params"),
-        critic_params=_params(loss, "qvalue_network_params"),
-        policy_delay=a.policy_delay,
-    )
+    return offpolicy(loss, loss.value_loss, loss.actor_loss, "qvalue_network_params",
+                     GROUP_KEYS, cfg)
 
 
 @LOSSES.register("td3_stock")
@@ -175,18 +182,9 @@ def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
     a = cfg.algo
     loss = DDPGLoss(with_critic_context(actor, qvalue), qvalue, loss_function=a.loss_function, delay_actor=True)
     keys = {k: v for k, v in GROUP_KEYS.items() if k != "action"}  # DDPG reads the actor out_key
-    loss.set_keys(**keys)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
-    return OffPolicyLoss(
-        module=loss,
-        value_loss=lambda td: loss.loss_value(td)[0],
-        actor_loss=lambda td: loss.loss_actor(td)[0],
-        actor_params=_params(loss, "actor_network_params"),
-        critic_params=_params(loss, "value_network_params"),
-        policy_delay=a.policy_delay,
-    )
+    return offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", keys, cfg)
 
 
-__all__ = ["GROUP_KEYS", "OffPolicyLoss", "ddpg_loss", "td3_loss"]
+__all__ = ["GROUP_KEYS", "OffPolicyLoss", "ddpg_loss", "offpolicy", "td3_loss"]
 
 import emfac.losses.representation  # noqa: F401  (registers the EMFAC aux loss)
