@@ -123,20 +123,42 @@ class ObsOnceReplay:
 
     # -- checkpointing (nested dicts of tensors: loadable with weights_only=True) ----------
     def state_dict(self) -> dict:
+        """The filled part of both rings only: a short run's buffer file stays small."""
+        n_obs = min(self.obs_written, self.obs_capacity)
+        n_tr = len(self.transitions)
         return {
+            "format": 2,
             "obs_written": self.obs_written,
             "obs_capacity": self.obs_capacity,
             "capacity": self.capacity,
-            "frames": self.frames.state_dict(),
-            "transitions": self.transitions.state_dict(),
+            "frames": _filled(self.frames, n_obs),
+            "transitions": _filled(self.transitions._storage, n_tr),
+            "writer": self.transitions._writer.state_dict(),
         }
 
     def load_state_dict(self, sd: dict) -> None:
         if sd["obs_capacity"] != self.obs_capacity or sd["capacity"] != self.capacity:
             raise ValueError("replay buffer capacity changed since the checkpoint")
-        self.frames.load_state_dict(sd["frames"])
-        self.transitions.load_state_dict(sd["transitions"])
+        if sd.get("format", 1) == 1:  # whole storages, as written before format 2
+            self.frames.load_state_dict(sd["frames"])
+            self.transitions.load_state_dict(sd["transitions"])
+        else:
+            for storage, data in ((self.frames, sd["frames"]),
+                                  (self.transitions._storage, sd["transitions"])):
+                if data is not None:
+                    td = TensorDict(data["data"], batch_size=[data["n"]])
+                    storage.set(torch.arange(data["n"]), td)
+            self.transitions._writer.load_state_dict(sd["writer"])
         self.obs_written = sd["obs_written"]
+        for feature in self.features.values():
+            feature.valid[:] = False
+
+
+def _filled(storage, n: int) -> dict | None:
+    if n == 0:
+        return None
+    # a clone: torch.save writes the whole storage behind a view
+    return {"n": n, "data": storage._storage[:n].clone().to_dict()}
 
 
 class _ObsFeature:

@@ -86,3 +86,37 @@ def test_an_observation_feature_is_computed_once_per_stored_entry_and_after_over
         torch.testing.assert_close(s["defenders", "obs_sum"], s[OBS].sum(-1))
         torch.testing.assert_close(s["next", "defenders", "obs_sum"], s["next", *OBS].sum(-1))
     _check(s, _reference(batches[-2:]))
+
+
+def _saved_size(buf, path):
+    torch.save(buf.state_dict(), path)
+    return path.stat().st_size
+
+
+def test_a_saved_buffer_holds_only_its_filled_part_and_round_trips(tmp_path):
+    _, batches = _batches(steps=8, k=6)
+    E = batches[0].shape[0]
+    empty = ObsOnceReplay(100 * E * 8, 64, steps_per_batch=8, n_agents=3)
+    assert _saved_size(empty, tmp_path / "empty.pt") < 10_000
+    for wrap in (False, True):  # a ring far from full, then one that has wrapped
+        capacity = (100 if not wrap else 2) * E * 8
+        buf = ObsOnceReplay(capacity, 64, steps_per_batch=8, n_agents=3)
+        for b in batches[:2]:
+            buf.extend(b)
+        small = _saved_size(buf, tmp_path / "two.pt")
+        for b in batches[2:]:
+            buf.extend(b)
+        size = _saved_size(buf, tmp_path / "six.pt")
+        # unwrapped: six batches cost three times two; wrapped: the ring's size, no more
+        assert size > 2.5 * small if not wrap else size < 1.5 * small
+        loaded = ObsOnceReplay(capacity, 64, steps_per_batch=8, n_agents=3)
+        loaded.load_state_dict(torch.load(tmp_path / "six.pt", weights_only=True))
+        assert len(loaded) == len(buf) and loaded.obs_written == buf.obs_written
+        ref = _reference(batches if not wrap else batches[-2:])
+        _check(loaded.sample(256), ref)
+        # and it goes on writing where the saved one would have
+        buf.extend(batches[0])
+        loaded.extend(batches[0])
+        n = len(buf)  # past it the storage is uninitialised memory
+        assert torch.equal(loaded.transitions._storage._storage["obs_index"][:n],
+                           buf.transitions._storage._storage["obs_index"][:n])
