@@ -286,6 +286,10 @@ def team_qvalue(qvalue, cfg):
 
         raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global "
                           f"(the same input for every agent), got {cfg.algo.critic_input!r}")
+    # one critic for the team: every actor follows dQ/da_i of that one Q, so the actor step
+    # keeps the gradient of every slot of the joint action (MADDPG's per-critic masking is
+    # for one critic per agent)
+    builder.own_action_gradient = False
     head = TeamHead(builder.out_dim, list(cfg.algo.hidden), cfg.algo.activation)
     return TensorDictSequential(builder, TensorDictModule(head, [CRITIC_INPUT], [TEAM_VALUE]))
 

@@ -50,21 +50,37 @@ class GlobalStateJointAction(CriticInputBuilder):
     """Centralised critics (MADDPG, MATD3): every agent's critic sees s and (a_1..a_n).
 
     The joint action is in agent index order; each agent's critic is its own network, so
-    no agent id is appended.
+    no agent id is appended. When the actions carry gradient (the actor step), row i's
+    joint action passes gradient through agent i's own action only (MADDPG, Lowe et al. 2017:
+    ``grad_{theta_i} J = E[grad_{theta_i} pi_i(o_i) grad_{a_i} Q_i(s, a_1..a_n)]``, the
+    other agents' actions given).
     """
 
-    def __init__(self, info: dict):
+    def __init__(self, info: dict, own_action_gradient: bool = True):
         super().__init__()
         self.in_keys = ["state", ACTION]
         self.n = info["n_agents"]
+        self.own_action_gradient = own_action_gradient  # False for one team critic (HARL)
         self.out_dim = info["state_dim"] + self.n * info["action_dim"]
 
     def build(self, td):
         state = td.get("state")
         action = td.get(ACTION)
+        n = self.n
+        if action.requires_grad and self.own_action_gradient:
+            # MADDPG's actor gradient: Q_i climbs dQ_i/da_i with the others' actions held
+            # fixed. Row i carries the same values as the joint action, but only its own slot
+            # keeps the graph, so actor j gets no gradient from Q_i (i != j). Summing all n
+            # critics through one shared joint action would give actor i every critic's
+            # gradient, (n - 1)/n of it from the other agents' critics.
+            eye = torch.eye(n, dtype=action.dtype, device=action.device).unsqueeze(-1)
+            fixed = action.detach().unsqueeze(-3)  # (*B, 1, n, act)
+            joint = (fixed + eye * (action.unsqueeze(-3) - fixed)).flatten(-2)  # (*B, n, n*act)
+            s = state.unsqueeze(-2).expand(*state.shape[:-1], n, state.shape[-1])
+            return torch.cat([s, joint], -1)
         joint = action.flatten(-2)  # (*B, n*act)
         x = torch.cat([state, joint], -1).unsqueeze(-2)
-        return x.expand(*x.shape[:-2], self.n, x.shape[-1])
+        return x.expand(*x.shape[:-2], n, x.shape[-1])
 
 
 CRITIC_INPUTS.register("local")(lambda info, cfg: LocalObsAction(info))

@@ -1,0 +1,77 @@
+"""The learners' gradients and the learning levers (docs/learning.md)."""
+from __future__ import annotations
+
+import pytest
+import torch
+from test_trainer_common import TINY, game  # noqa: F401
+
+from emfac.modules.critic_inputs import ACTION
+from emfac.recipes import compose
+from emfac.trainer import Trainer
+
+torch.set_num_threads(1)
+
+
+def _trainer(recipe, extra=()):
+    return Trainer(compose(recipe, TINY + ["trainer.num_threads=1", *extra]))
+
+
+def _batch(trainer, size=32):
+    td = trainer.env.rollout(8, break_when_any_done=False).reshape(-1)[:size]
+    td.set(ACTION, torch.rand_like(td.get(ACTION)) * 2 - 1)
+    return td
+
+
+def _actor_grads(trainer, td):
+    """Per-agent gradient of the actor loss: one flat vector per agent, ``(n, P)``."""
+    params = trainer.loss.actor_params
+    for p in params:
+        p.grad = None
+    trainer.loss.actor_loss(td).backward()
+    return torch.cat([p.grad.reshape(p.shape[0], -1) for p in params], -1)
+
+
+def _critic_slices(trainer):
+    """The first twin critic's stacked weights (agent on the dim after the twin dim)."""
+    return [p for p in trainer.loss.module.qvalue_network_params.values(True, True)]
+
+
+@pytest.mark.parametrize("recipe", ["matd3_3v3", "maddpg_3v3"])
+def test_maddpg_actor_follows_its_own_critic_only(recipe):
+    """MADDPG: actor i climbs dQ_i/da_i. Perturbing the other agents' critics leaves actor i's
+    gradient unchanged; perturbing its own critic changes it."""
+    torch.manual_seed(0)
+    trainer = _trainer(recipe)
+    td = _batch(trainer)
+    g0 = _actor_grads(trainer, td)
+    module = trainer.loss.module
+    params = (module.qvalue_network_params if hasattr(module, "qvalue_network_params")
+              else module.value_network_params)
+    agent_dim = 1 if hasattr(module, "qvalue_network_params") else 0  # twin dim first (TD3)
+    with torch.no_grad():
+        for p in params.values(True, True):
+            idx = [slice(None)] * p.dim()
+            idx[agent_dim] = slice(1, None)  # every critic but agent 0's
+            p.data[tuple(idx)] += torch.randn_like(p.data[tuple(idx)])
+    g1 = _actor_grads(trainer, td)
+    torch.testing.assert_close(g1[0], g0[0])
+    assert not torch.allclose(g1[1], g0[1])
+    with torch.no_grad():
+        for p in params.values(True, True):
+            idx = [slice(None)] * p.dim()
+            idx[agent_dim] = 0
+            p.data[tuple(idx)] += torch.randn_like(p.data[tuple(idx)])
+    g2 = _actor_grads(trainer, td)
+    assert not torch.allclose(g2[0], g1[0])
+
+
+def test_maddpg_critic_values_unchanged_by_the_gradient_masking():
+    """The actor step's critic input has the same values as the plain joint action."""
+    torch.manual_seed(0)
+    trainer = _trainer("matd3_3v3")
+    td = _batch(trainer)
+    builder = trainer.qvalue[0]
+    plain = builder.build(td)
+    a = td.get(ACTION).clone().requires_grad_(True)
+    masked = builder.build(td.clone().set(ACTION, a))
+    torch.testing.assert_close(masked, plain)
