@@ -69,6 +69,34 @@ class GameConfig:
     """Append the breach point relative to self (3) and the attacker's velocity (3)."""
     obs_far_distance: float = 5.0
     """Distance written in the block of a defender that is gone (spent)."""
+    # Faults of a real deployment (docs/environment.md, "Faults"); all off by default. Their
+    # random draws come from a generator of their own, so switching one on leaves the wind and
+    # the spawns of the same seed unchanged.
+    obs_noise_position: float = 0.0
+    """Standard deviation (R) of Gaussian noise on every position and distance the defender
+    observes (own x, y, z; the distances to the others and to the target)."""
+    obs_noise_angle_deg: float = 0.0
+    """Standard deviation (degrees) of Gaussian noise on every observed angle (own yaw and
+    pitch; the relative pitch and yaw of the others and of the target)."""
+    obs_latency: int = 0
+    """k: the observation handed out at step t is the (noisy) observation of step t - k (the
+    first one of the episode until k steps have passed)."""
+    actuator_tau_scale: float = 1.0
+    """Multiplies the autopilot time constant tau of every type (2.0: twice the lag)."""
+    wind_gust_speed: float = 0.0
+    """Peak horizontal speed (R/s) of a discrete 1 - cos gust added to the air velocity."""
+    wind_gust_rate: float = 0.0
+    """Gusts start at this rate (1/s, a Bernoulli draw per step and environment)."""
+    wind_gust_duration: float = 1.0
+    """Length (s) of one gust; its direction is uniform in the horizontal plane."""
+    action_drop_rate: float = 0.0
+    """Probability, per defender and step, that the control step is dropped: the previous
+    applied action (zero at the start of an episode) is held instead."""
+    defender_loss_step: int | None = None
+    """After this many steps one defender is lost: it stops flying, is done and can no longer
+    intercept (None: never)."""
+    defender_loss_index: int | None = None
+    """Which defender is lost (None: one drawn uniformly per episode)."""
     # Reward (Section III-D)
     reward_step: float = -0.01
     """alpha_1, every step."""
@@ -97,6 +125,34 @@ class GameConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        for name in ("obs_noise_position", "obs_noise_angle_deg", "wind_gust_speed",
+                     "wind_gust_rate"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        for name in ("actuator_tau_scale", "wind_gust_duration"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.action_drop_rate, (int, float))
+                and 0 <= self.action_drop_rate <= 1):
+            raise ValueError(f"action_drop_rate must be in [0, 1], got {self.action_drop_rate!r}")
+        if not isinstance(self.obs_latency, int) or self.obs_latency < 0:
+            raise ValueError(f"obs_latency must be an integer >= 0, got {self.obs_latency!r}")
+        if self.defender_loss_step is not None and (
+            not isinstance(self.defender_loss_step, int) or self.defender_loss_step < 0
+        ):
+            raise ValueError(
+                f"defender_loss_step must be None or an integer >= 0, got "
+                f"{self.defender_loss_step!r}"
+            )
+        if self.defender_loss_index is not None and not (
+            isinstance(self.defender_loss_index, int) and 0 <= self.defender_loss_index < n_defenders
+        ):
+            raise ValueError(
+                f"defender_loss_index must be None or an integer in 0..{n_defenders - 1}, got "
+                f"{self.defender_loss_index!r}"
+            )
         if not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {self.max_steps!r}")
         lo, hi = self.defender_spawn

@@ -109,7 +109,13 @@ class PerimeterDefenseEnv(EnvBase):
         )
         self.state_dim = DEFENDER_STATE_DIM * n + ATTACKER_STATE_DIM * m
         self.params = DynamicsParams(cfg.speed_scale, device=self.device)
+        if cfg.actuator_tau_scale != 1.0:
+            self.params.tau = self.params.tau * cfg.actuator_tau_scale
         self._rng = torch.Generator(device=self.device)
+        self._fault_rng = torch.Generator(device=self.device)  # the faults' draws only
+        self._sensing = bool(cfg.obs_noise_position or cfg.obs_noise_angle_deg or cfg.obs_latency)
+        self._obs_hist: torch.Tensor | None = None  # (k + 1, E, n, obs_dim), oldest first
+        self._noise_columns()
         self._np_rng = np.random.default_rng()
         self._set_seed(seed)
         self._make_specs()
@@ -196,11 +202,31 @@ class PerimeterDefenseEnv(EnvBase):
         self.n_intercepted, self.n_breached = z(E), z(E)
         self.coll_num, self.coll_den = z(E), z(E)
         self.terminated = torch.zeros(E, dtype=torch.bool, device=dev)
+        # faults (docs/environment.md, "Faults")
+        self.d_prev_action = z(E, n, 2)
+        self.d_lost = torch.zeros(E, n, dtype=torch.bool, device=dev)
+        self.loss_index = torch.zeros(E, dtype=torch.long, device=dev)
+        self.gust_time = torch.full((E,), math.inf, device=dev)  # since the gust began (s)
+        self.gust_dir = z(E, 2)
+
+    def _noise_columns(self) -> None:
+        """The observation's position, angle and yaw columns (the noise's targets)."""
+        n, L = self.n_defenders, self.obs_layout
+        o, t = L["others"].start, L["target"].start
+        others = [o + OTHER_DIM * k for k in range(n - 1)]
+        pos = [0, 1, 2, *others, t]
+        ang = [3, 4, *(c + 1 for c in others), *(c + 2 for c in others), t + 1, t + 2]
+        yaw = [3, *(c + 2 for c in others), t + 2]
+        dev = self.device
+        self._pos_cols = torch.tensor(pos, device=dev)
+        self._ang_cols = torch.tensor(sorted(ang), device=dev)
+        self._yaw_cols = torch.tensor(yaw, device=dev)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self._rng.manual_seed(int(seed))
+        self._fault_rng.manual_seed((int(seed) + 0x5EED_FA17) % (2**63))
         self._np_rng = np.random.default_rng(int(seed) % (2**63))
 
     # ------------------------------------------------------------------ reset
@@ -217,7 +243,7 @@ class PerimeterDefenseEnv(EnvBase):
             idx = mask.reshape(self.n_envs).nonzero().squeeze(-1)
         if idx.numel():
             self._spawn(idx)
-        return self._output(reward=None)
+        return self._output(reward=None, reset_idx=idx)
 
     def _spawn(self, idx: torch.Tensor) -> None:
         cfg, n, m, k = self.cfg, self.n_defenders, self.n_attackers, idx.numel()
@@ -267,6 +293,15 @@ class PerimeterDefenseEnv(EnvBase):
         self.n_intercepted[idx], self.n_breached[idx] = 0.0, 0.0
         self.coll_num[idx], self.coll_den[idx] = 0.0, 0.0
         self.terminated[idx] = False
+        self.d_prev_action[idx] = 0.0
+        self.d_lost[idx] = False
+        self.gust_time[idx] = math.inf
+        if cfg.defender_loss_step is not None:
+            if cfg.defender_loss_index is None:
+                self.loss_index[idx] = torch.randint(
+                    0, n, (k,), generator=self._fault_rng, device=self.device)
+            else:
+                self.loss_index[idx] = cfg.defender_loss_index
 
     def _assign(self, payoff: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Hungarian assignment per environment on cost = payoff (k, n, m).
@@ -301,6 +336,13 @@ class PerimeterDefenseEnv(EnvBase):
         if not torch.isfinite(action).all():
             raise ValueError("('defenders', 'action') holds non-finite values (NaN or inf)")
         action = action.reshape(E, n, 2).to(self.device, torch.float32).clamp(-1.0, 1.0)
+        if cfg.action_drop_rate > 0:
+            drop = torch.rand(E, n, generator=self._fault_rng, device=self.device)
+            action = torch.where((drop < cfg.action_drop_rate).unsqueeze(-1),
+                                 self.d_prev_action, action)
+            self.d_prev_action = action
+        if cfg.defender_loss_step is not None:
+            self._lose_defender()
         live = ~self.d_done & ~self.terminated.unsqueeze(-1)  # acting this step
         p = self.params
         ty = self.d_type
@@ -317,6 +359,10 @@ class PerimeterDefenseEnv(EnvBase):
                 self.d_pos, self.d_vel, self.chi0.unsqueeze(-1), p.wind_gain[ty], p.tau[ty],
                 noise, cfg,
             )
+            if cfg.wind_gust_speed > 0:
+                # the gust adds to the air velocity W, which enters f linearly
+                gust = (cfg.dt / p.tau[ty]).unsqueeze(-1) * self._gust().unsqueeze(1)
+                w = w + p.wind_gain[ty].unsqueeze(-1) * gust
         else:
             w = torch.zeros_like(self.d_vel)
         vel = update_velocity(self.d_vel, yaw, pitch, p.speed[ty], p.tau[ty], w, cfg.dt)
@@ -378,6 +424,37 @@ class PerimeterDefenseEnv(EnvBase):
         self.a_alive &= ~no_defender.unsqueeze(-1)
         self.terminated |= ~self.a_alive.any(-1)
         return self._output(reward=reward, pair=pair)
+
+    def _lose_defender(self) -> None:
+        """The configured defender of every game at ``defender_loss_step`` drops out."""
+        now = (self.steps == self.cfg.defender_loss_step) & ~self.terminated
+        if now.any():
+            lost = torch.zeros_like(self.d_lost)
+            lost[now, self.loss_index[now]] = True
+            lost &= ~self.d_done
+            self.d_lost |= lost
+            self.d_done |= lost
+
+    def _gust(self) -> torch.Tensor:
+        """The gusts' air velocity (E, 3) this step: a 1 - cos pulse of peak
+        ``wind_gust_speed`` and length ``wind_gust_duration``, started at ``wind_gust_rate``."""
+        cfg, E = self.cfg, self.n_envs
+        active = self.gust_time < cfg.wind_gust_duration
+        start = ~active & (
+            torch.rand(E, generator=self._fault_rng, device=self.device)
+            < cfg.wind_gust_rate * cfg.dt
+        )
+        angle = 2 * math.pi * torch.rand(E, generator=self._fault_rng, device=self.device)
+        direction = torch.stack((angle.cos(), angle.sin()), -1)
+        self.gust_dir = torch.where(start.unsqueeze(-1), direction, self.gust_dir)
+        self.gust_time = torch.where(start, torch.zeros_like(self.gust_time),
+                                     self.gust_time) + cfg.dt
+        s = self.gust_time
+        on = s < cfg.wind_gust_duration
+        speed = torch.where(
+            on, 0.5 * cfg.wind_gust_speed * (1 - torch.cos(2 * math.pi * s / cfg.wind_gust_duration)),
+            torch.zeros_like(s))
+        return torch.cat((speed.unsqueeze(-1) * self.gust_dir, torch.zeros_like(s).unsqueeze(-1)), -1)
 
     def _gather_attackers(self, x: torch.Tensor) -> torch.Tensor:
         """Each defender's assigned attacker's entry of ``x`` (E, m, ...) -> (E, n, ...)."""
@@ -447,6 +524,34 @@ class PerimeterDefenseEnv(EnvBase):
             extra[..., 3:6] = self._gather_attackers(self.a_vel)
         return obs
 
+    def _sense(self, obs: torch.Tensor, reset_idx: torch.Tensor | None) -> torch.Tensor:
+        """The observation as the defenders' sensors deliver it: noisy, then ``obs_latency``
+        steps late. A reset restarts the delay line of the games being reset."""
+        cfg = self.cfg
+        measured = obs
+        if cfg.obs_noise_position or cfg.obs_noise_angle_deg:
+            measured = obs.clone()
+            shape = (*obs.shape[:-1],)
+            keep = torch.ones(*shape, self.obs_dim, device=self.device)
+            if self.n_defenders > 1 and self.d_done.any():
+                # the block of a defender that is gone is a convention, not a measurement
+                gone = self._others_of(self.d_done).repeat_interleave(OTHER_DIM, -1)
+                keep[..., self.obs_layout["others"]] = (~gone).float()
+            for cols, sigma in ((self._pos_cols, cfg.obs_noise_position),
+                                (self._ang_cols, math.radians(cfg.obs_noise_angle_deg))):
+                noise = torch.randn(*shape, len(cols), generator=self._fault_rng,
+                                    device=self.device)
+                measured[..., cols] += sigma * noise * keep[..., cols]
+            measured[..., self._yaw_cols] = wrap_angle(measured[..., self._yaw_cols])
+        k = cfg.obs_latency
+        if self._obs_hist is None:
+            self._obs_hist = measured.unsqueeze(0).repeat(k + 1, 1, 1, 1)
+        elif reset_idx is None:
+            self._obs_hist = torch.cat((self._obs_hist[1:], measured.unsqueeze(0)))
+        else:
+            self._obs_hist[:, reset_idx] = measured[reset_idx].unsqueeze(0)
+        return self._obs_hist[0]
+
     def _state(self) -> torch.Tensor:
         E = self.n_envs
         type_feat = self.d_type.float() / (N_TYPES - 1)
@@ -458,7 +563,7 @@ class PerimeterDefenseEnv(EnvBase):
         a = torch.cat((self.a_pos, self.a_vel, self.a_alive.float().unsqueeze(-1)), -1)
         return torch.cat((d.reshape(E, -1), a.reshape(E, -1)), -1)
 
-    def _output(self, reward, pair=None) -> TensorDictBase:
+    def _output(self, reward, pair=None, reset_idx=None) -> TensorDictBase:
         B, n = self.batch_size, self.n_defenders
         if pair is None:
             pair = self._pair_features()
@@ -475,8 +580,11 @@ class PerimeterDefenseEnv(EnvBase):
         def r(x):  # (E,) -> (*B, 1)
             return x.reshape(*B, 1).clone()
 
+        obs = self._observation(pair)
+        if self._sensing:
+            obs = self._sense(obs, reset_idx)
         group = {
-            "observation": g(self._observation(pair)),
+            "observation": g(obs),
             "dynamics_type": g(self.d_type),
             "turn_rate": g(self.d_rate),
             "breach_point": g(self._gather_attackers(self.a_breach)),
@@ -514,12 +622,17 @@ class PerimeterDefenseEnv(EnvBase):
         return steer_from_tensordict(self.params, self.obs_layout, tensordict, desired, self.cfg.dt)
 
     def positions(self) -> dict[str, torch.Tensor]:
-        """Current defender and attacker positions, (*B, n, 3) and (*B, m, 3) (for plots)."""
+        """Current positions, (*B, n, 3) and (*B, m, 3), and the per-body flags (for plots)."""
         B = self.batch_size
         return {
             "defenders": self.d_pos.reshape(*B, self.n_defenders, 3).clone(),
             "attackers": self.a_pos.reshape(*B, self.n_attackers, 3).clone(),
             "attackers_alive": self.a_alive.reshape(*B, self.n_attackers).clone(),
+            "breach_points": self.a_breach.reshape(*B, self.n_attackers, 3).clone(),
+            "dynamics_types": self.d_type.reshape(*B, self.n_defenders).clone(),
+            "defenders_done": self.d_done.reshape(*B, self.n_defenders).clone(),
+            "defenders_spent": self.d_spent.reshape(*B, self.n_defenders).clone(),
+            "defenders_lost": self.d_lost.reshape(*B, self.n_defenders).clone(),
         }
 
 
