@@ -45,12 +45,18 @@ class ObsOnceReplay:
         self.batch_size = int(batch_size)
         self.n_agents = n_agents
         self.obs_capacity = math.ceil(capacity * (1 + 1 / steps_per_batch + margin))
+        self.features: dict = {}  # key -> _ObsFeature
+        self.clear()
+
+    def clear(self) -> None:
+        """Empty both rings (the registered observation features stay registered)."""
         self.frames = LazyTensorStorage(self.obs_capacity)
         self.transitions = ReplayBuffer(
             storage=LazyTensorStorage(self.capacity), sampler=RandomSampler(),
         )
         self.obs_written = 0  # global index of the next observation entry
-        self.features: dict = {}  # key -> _ObsFeature
+        for feature in self.features.values():
+            feature.valid[:] = False
 
     def __len__(self) -> int:
         return len(self.transitions)

@@ -11,7 +11,11 @@ import csv
 import json
 import math
 import os
+import signal
+import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -47,11 +51,73 @@ def atomic_write(path: Path, data: bytes | str) -> None:
     os.replace(tmp, path)
 
 
-def atomic_torch_save(obj, path: Path) -> None:
+def atomic_torch_save(obj, path: Path, keep: Path | None = None) -> None:
+    """Write ``path`` atomically; with ``keep``, the file it replaces is moved there first."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
+    if keep is not None and path.exists():
+        os.replace(path, keep)
     os.replace(tmp, path)
+
+
+class CheckpointError(RecipeError):
+    """No usable checkpoint is left (missing, truncated or garbage files); exit code 2."""
+
+
+class CheckpointMismatch(CheckpointError, RuntimeError):
+    """A checkpoint saved by another recipe or version: its tensors do not fit."""
+
+
+class Interrupted(Exception):
+    """Training stopped on SIGINT/SIGTERM after writing a checkpoint."""
+
+    def __init__(self, frames: int, run_dir: Path):
+        super().__init__(f"interrupted at {frames} frames")
+        self.frames, self.run_dir = frames, run_dir
+
+
+def warn(msg: str) -> None:
+    print(f"emfac: warning: {msg}", file=sys.stderr)
+
+
+def _reason(e: BaseException) -> str:
+    text = (str(e).strip().splitlines() or [type(e).__name__])[0]
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
+CHECKPOINT_FIELDS = ("frames", "episodes", "updates", "rows", "wall_time", "torch_rng", "actor")
+
+
+def read_checkpoint(ckpt_dir: Path, doing: str = "resuming from") -> tuple[dict, Path]:
+    """``last.pt``, or the previous checkpoint ``prev.pt`` when ``last.pt`` is unusable.
+
+    Says in one line which file was unusable and which one is used; raises
+    ``CheckpointError`` when neither can be read.
+    """
+    ckpt_dir = Path(ckpt_dir)
+    problems = []
+    for name in ("last.pt", "prev.pt"):
+        path = ckpt_dir / name
+        if not path.exists():
+            if name == "last.pt":
+                problems.append(f"{path} is missing")
+            continue
+        try:
+            sd = torch.load(path, weights_only=True)
+            missing = [k for k in CHECKPOINT_FIELDS if k not in sd]
+            if missing:
+                raise ValueError(f"no {', '.join(missing)}")
+        except Exception as e:  # noqa: BLE001 (truncated zip, garbage, a foreign pickle...)
+            problems.append(f"{path} is corrupt ({_reason(e)})")
+            continue
+        if problems:
+            warn(f"{problems[0]}; {doing} the previous checkpoint {path} "
+                 f"({int(sd['frames'])} frames)")
+        return sd, path
+    if not any((ckpt_dir / n).exists() for n in ("last.pt", "prev.pt")):
+        raise CheckpointError(f"{ckpt_dir}: no checkpoint (last.pt or prev.pt)")
+    raise CheckpointError("; ".join(problems) + "; no usable checkpoint is left")
 
 
 # -- actor update rules -------------------------------------------------------------------
@@ -94,6 +160,13 @@ class Trainer:
         self.rows = 0
         self.wall_time = 0.0
         self.hooks = {"checkpoint": []}  # callables(trainer) run after each checkpoint
+        # set by a signal handler (stop_on_signals): checked between updates, so the update
+        # in progress finishes, a checkpoint is written and train() raises Interrupted
+        self.stop_requested = False
+        # last.pt is moved to prev.pt on the next save only if it is known to be good
+        self._last_is_good = False
+        self._loaded = None  # (state, path) read by resume_run, used by load_checkpoint
+        self.reference = None  # the rule-based defence on the same games (reference_eval)
         self.env = make_env(cfg, int(cfg.env.num_envs), seed=int(cfg.seed))
         self.info = env_info(self.env)
         self.actor = ACTORS.get_or_raise(cfg.algo.actor)(self.info, cfg)
@@ -172,13 +245,23 @@ class Trainer:
             # written first: last.pt only ever points at a complete buffer file
             atomic_torch_save({"frames": self.frames, "buffer": self.buffer.state_dict()},
                               self.ckpt_dir / "buffer.pt")
-        atomic_torch_save(self.state_dict(), self.ckpt_dir / "last.pt")
+        # the replaced last.pt stays as prev.pt: a damaged last.pt still leaves a checkpoint
+        keep = self.ckpt_dir / "prev.pt" if self._last_is_good else None
+        atomic_torch_save(self.state_dict(), self.ckpt_dir / "last.pt", keep=keep)
+        self._last_is_good = True
         for hook in self.hooks["checkpoint"]:
             hook(self)
 
     def load_checkpoint(self, path: Path | None = None) -> None:
-        path = Path(path) if path is not None else self.ckpt_dir / "last.pt"
-        sd = torch.load(path, weights_only=True)
+        if path is not None:
+            path = Path(path)
+            sd = torch.load(path, weights_only=True)
+        elif self._loaded is not None:
+            sd, path = self._loaded
+        else:
+            sd, path = read_checkpoint(self.ckpt_dir)
+        self._loaded = None
+        self._last_is_good = path.name == "last.pt"
         self.frames, self.episodes = sd["frames"], sd["episodes"]
         self.updates, self.rows, self.wall_time = sd["updates"], sd["rows"], sd["wall_time"]
         torch.set_rng_state(sd["torch_rng"])
@@ -187,7 +270,7 @@ class Trainer:
             if self.learn:
                 self.loss.module.load_state_dict(sd["loss"])
         except RuntimeError as e:
-            raise RuntimeError(
+            raise CheckpointMismatch(
                 f"checkpoint {path} does not fit the networks of {self.cfg.recipe!r} (saved by "
                 f"another recipe or an older version of emfac?): {str(e).splitlines()[0]}"
             ) from e
@@ -197,13 +280,32 @@ class Trainer:
             self.noise.load_state_dict(sd["noise"])
             for aux, state in zip(self.aux_losses, sd.get("aux_losses", [])):
                 aux.load_state_dict(state)
-            bpath = path.parent / "buffer.pt"
-            if self.cfg.checkpoint.save_buffer and bpath.exists():
-                b = torch.load(bpath, weights_only=True)
-                if b["frames"] == self.frames:
-                    self.buffer.load_state_dict(b["buffer"])
+            if self.cfg.checkpoint.save_buffer:
+                self._load_buffer(path.parent / "buffer.pt")
         # the games go on from a fresh, differently seeded reset
         self.env.set_seed(int(self.cfg.seed) + 7919 * (self.frames + 1))
+
+    def _load_buffer(self, bpath: Path) -> None:
+        """A missing, stale or unreadable buffer file only means an empty buffer that refills."""
+        refill = "the replay buffer starts empty and refills"
+        if not bpath.exists():
+            warn(f"{bpath} is missing; {refill}")
+            return
+        try:
+            b = torch.load(bpath, weights_only=True)
+            frames = int(b["frames"])
+        except Exception as e:  # noqa: BLE001 (any unreadable file means the same)
+            warn(f"{bpath} is corrupt ({_reason(e)}); {refill}")
+            return
+        if frames != self.frames:
+            warn(f"{bpath} was saved at {frames} frames, not with the checkpoint's "
+                 f"{self.frames}; {refill}")
+            return
+        try:
+            self.buffer.load_state_dict(b["buffer"])
+        except Exception as e:  # noqa: BLE001 (readable but not a buffer of these shapes)
+            self.buffer.clear()
+            warn(f"{bpath} is corrupt ({_reason(e)}); {refill}")
 
     # -- metrics ------------------------------------------------------------------------------
     def _open_metrics(self, resume: bool):
@@ -286,12 +388,7 @@ class Trainer:
             init_random_frames=max(0, int(t.init_random_frames) - self.frames) or None,
             auto_register_policy_transforms=False,
         )
-        bar = None
-        if t.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, initial=self.frames, unit="fr", dynamic_ncols=True,
-                       desc=cfg.recipe)
+        bar = _Progress(self, total) if t.progress else None
         every_log, every_eval = int(cfg.logger.every_frames), int(cfg.eval.every_frames)
         every_ckpt = int(cfg.checkpoint.every_frames)
         window = _Window()
@@ -309,9 +406,12 @@ class Trainer:
                 self.buffer.extend(batch)
                 before = self.frames
                 self.frames += batch.numel()
-                if len(self.buffer) >= max(int(t.learning_starts), int(t.batch_size)):
+                learning = len(self.buffer) >= max(int(t.learning_starts), int(t.batch_size))
+                if learning:
                     for td in self.buffer.sample_many(int(t.updates_per_batch)):
                         window.losses(self.update(td))
+                        if self.stop_requested:
+                            break
                 self.wall_time = wall0 + time.perf_counter() - t0
                 def crossed(k, before=before):
                     return k > 0 and self.frames // k > before // k
@@ -319,6 +419,8 @@ class Trainer:
                     bool(t.max_wall_time_s) and self.wall_time >= float(t.max_wall_time_s))
                 do_eval = crossed(every_eval) or final
                 do_ckpt = crossed(every_ckpt) or final
+                # a row that falls due is written even when stopping: the resumed run goes
+                # on from these frames and would never write it
                 if crossed(every_log) or do_eval or do_ckpt:
                     now = time.perf_counter()
                     dt = max(now - last_log[1], 1e-9)
@@ -335,21 +437,42 @@ class Trainer:
                                    eval_collision_rate=ev["collision_rate"],
                                    eval_test_reward=ev["test_reward"])
                         self.last_eval = ev
+                        if bar is not None:
+                            bar.evaluated(ev, self.reference_eval())
                     self._write_row(row)
                     last_log = (self.frames, time.perf_counter(), self.updates)
                     if bar is not None:
-                        bar.set_postfix(ep=self.episodes, succ=_short(row["train_success_rate"]),
-                                        fps=f"{row['fps']:.0f}", ups=f"{row['ups']:.0f}")
+                        bar.row(row)
                     if do_ckpt:
                         self.save_checkpoint()
                 if bar is not None:
-                    bar.update(self.frames - before)
+                    bar.advance(self.frames - before, learning)
                 if final:
                     break
+                if self.stop_requested:
+                    if not do_ckpt:
+                        self.save_checkpoint()
+                    raise Interrupted(self.frames, self.run_dir)
         finally:
             collector.shutdown()
             if bar is not None:
                 bar.close()
+
+    def reference_eval(self) -> dict | None:
+        """The rule-based defence evaluated on the same games, once per process.
+
+        None where the environment has no rule-based policy. The torch RNG is left as it was,
+        so a run trains the same with or without this reference.
+        """
+        if self.reference is None and self.cfg.algo.actor != "rule_based":
+            try:
+                with torch.random.fork_rng(devices=[]):
+                    env = self._eval_env()
+                    policy = ACTORS.get_or_raise("rule_based")(env_info(env), self.cfg)
+                    self.reference = evaluate(policy, self.cfg, env=env)
+            except Exception:  # noqa: BLE001 (another game, without the scripted defence)
+                self.reference = {}
+        return self.reference or None
 
     def _eval_env(self):
         if getattr(self, "_eval_env_obj", None) is None:
@@ -402,6 +525,114 @@ class _Window:
         return out
 
 
+class _Progress:
+    """The run's tqdm bar: the latest evaluation beside the rule-based defence, the training
+    success, the rates, and the end time from the rate measured since learning began (the
+    random-action warm-up collects several times faster than training, so an ETA that
+    includes it is far too short)."""
+
+    def __init__(self, trainer, total: int):
+        from tqdm import tqdm
+
+        self.t, self.total = trainer, total
+        self.bar = tqdm(
+            total=total, initial=trainer.frames, unit="fr", dynamic_ncols=True,
+            desc=trainer.cfg.recipe, file=sys.stderr,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} fr "
+                       "[{elapsed}{postfix}]",
+        )
+        self.warm = None  # (frames, time) once the first batch with updates is done
+        self.fields = {"eval": "-", "train": "-", "rate": "", "eta": "warming up"}
+
+    def evaluated(self, ev: dict, ref: dict | None) -> None:
+        self.fields["eval"] = f"{ev['success_rate']:.2f}" + (
+            f" (rule-based {ref['success_rate']:.2f})" if ref else "")
+        line = (f"eval at {self.t.frames} frames ({_duration(self.t.wall_time)}): "
+                f"success {ev['success_rate']:.3f}, collisions {ev['collision_rate']:.4f}, "
+                f"reward {ev['test_reward']:.2f}")
+        if ref:
+            line += (f"; rule-based defence {ref['success_rate']:.3f}, "
+                     f"{ref['collision_rate']:.4f}, {ref['test_reward']:.2f}")
+        self.bar.write(line, file=sys.stderr)
+
+    def row(self, row: dict) -> None:
+        self.fields["train"] = _short(row["train_success_rate"])
+        self.fields["rate"] = f"{row['fps']:.0f} fr/s {row['ups']:.0f} up/s"
+
+    def advance(self, n: int, learning: bool) -> None:
+        self.bar.update(n)
+        now, frames = time.perf_counter(), self.t.frames
+        if learning and self.warm is None:
+            self.warm = (frames, now)
+        elif self.warm is not None and frames > self.warm[0]:
+            left = (self.total - frames) * (now - self.warm[1]) / (frames - self.warm[0])
+            limit = self.t.cfg.trainer.max_wall_time_s
+            if limit:
+                left = min(left, max(0.0, float(limit) - self.t.wall_time))
+            end = time.strftime("%H:%M", time.localtime(time.time() + left))
+            self.fields["eta"] = f"{_duration(left)} left, ends {end}"
+        f = self.fields
+        self.bar.set_postfix_str(f"eval {f['eval']} | train {f['train']} | {f['rate']} | "
+                                 f"{f['eta']}", refresh=False)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _duration(seconds: float) -> str:
+    s = round(seconds)
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+def summary_text(summary: dict, reference: dict | None = None) -> str:
+    """The few lines a person reads at the end of ``emfac train`` (summary.json has it all)."""
+    run = summary["run_dir"]
+    lines = [
+        (f"{summary['recipe']} (seed {summary['seed']}): {summary['frames']} frames, "
+         f"{summary['updates']} updates, {_duration(summary['wall_time_s'])} of training"),
+        (f"  evaluation, {summary['episodes']} games: success {summary['success_rate']:.3f}, "
+         f"collisions {summary['collision_rate']:.4f}, reward {summary['test_reward']:.2f}"),
+    ]
+    if reference:
+        lines.append(
+            f"  rule-based defence, same games: success {reference['success_rate']:.3f}, "
+            f"collisions {reference['collision_rate']:.4f}, "
+            f"reward {reference['test_reward']:.2f}")
+    lines += [
+        f"  files:    {run}/ (summary.json, metrics.csv, config.yaml, checkpoints/)",
+        f"  evaluate: emfac eval {run} eval.episodes=100",
+    ]
+    if summary["updates"]:
+        lines.append(f"  go on:    emfac train --resume {run} "
+                     f"trainer.total_frames={2 * int(summary['frames'])}")
+    return "\n".join(lines)
+
+
+@contextmanager
+def stop_on_signals(trainer: Trainer):
+    """SIGINT/SIGTERM ask ``trainer`` to stop after the update in progress; a second one
+    aborts at once (KeyboardInterrupt). Outside the main thread this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if trainer.stop_requested:
+            raise KeyboardInterrupt
+        trainer.stop_requested = True
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
 def _fmt(v):
     if v is None:
         return ""
@@ -439,9 +670,17 @@ def resume_run(run_dir: Path, overrides=()) -> Trainer:
 
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir, overrides)
-    if not (run_dir / "checkpoints" / "last.pt").exists():
+    ckpt_dir = run_dir / "checkpoints"
+    if not any((ckpt_dir / n).exists() for n in ("last.pt", "prev.pt")):
         raise RecipeError(f"{run_dir}: no checkpoints/last.pt to resume from")
+    loaded = read_checkpoint(ckpt_dir)
+    frames = int(loaded[0]["frames"])
+    if int(cfg.trainer.total_frames) < frames:
+        raise RecipeError(
+            f"{run_dir} has already trained {frames} frames: trainer.total_frames="
+            f"{cfg.trainer.total_frames} would train none (give more than {frames} to go on)")
     trainer = Trainer(cfg, run_dir)
+    trainer._loaded = loaded
     if overrides:
         atomic_write(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
     return trainer

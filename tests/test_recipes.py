@@ -75,7 +75,7 @@ def test_cli_recipes_lists_all(capsys):
 
 
 def test_cli_train_and_eval(capsys):
-    assert main(["train", "itd3_2v2", *TINY]) == 0
+    assert main(["train", "itd3_2v2", *TINY, "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     run = Path(summary["run_dir"])
     assert (run / "config.yaml").exists() and (run / "checkpoints" / "last.pt").exists()

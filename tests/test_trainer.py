@@ -81,7 +81,7 @@ def test_resume_via_cli(capsys):
     trainer.hooks["checkpoint"].append(lambda t: (_ for _ in ()).throw(Killed()))
     with pytest.raises(Killed):
         trainer.train()
-    assert main(["train", "--resume", str(trainer.run_dir)]) == 0
+    assert main(["train", "--resume", str(trainer.run_dir), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["frames"] == 128
     assert main(["train", "--resume", "no/such/run"]) == 2
 
