@@ -13,11 +13,14 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
 - the experiment's own keys (see each experiment's ``DEFAULTS``).
 
 Training runs are jobs cached in the job store by recipe and overrides: an interrupted
-experiment resumes, and a run two experiments need is trained once.
+experiment resumes, and a run two experiments need is trained once. The store keeps one small
+``<key>.json`` per finished run (its summary and metrics rows, what the figures read) and
+the run folders under ``runs/``; ``emfac clean`` removes the run folders.
 """
 
 from __future__ import annotations
 
+import ast
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -48,11 +51,10 @@ def experiment(name: str, defaults: dict | None = None) -> Callable:
 
 
 def make_config(name: str, overrides: Sequence[str] = ()):
+    known = dict(list_experiments())
+    if name not in known:  # said before the experiments (and torch) are imported
+        raise ExperimentError(f"unknown experiment {name!r}; known: {', '.join(sorted(known))}")
     _load_all()
-    if name not in EXPERIMENTS:
-        raise ExperimentError(
-            f"unknown experiment {name!r}; known: {', '.join(sorted(EXPERIMENTS))}"
-        )
     cfg = OmegaConf.create(EXPERIMENTS[name].defaults)
     OmegaConf.set_struct(cfg, True)
     for item in overrides:
@@ -75,12 +77,41 @@ def make_config(name: str, overrides: Sequence[str] = ()):
 
 
 def run_experiment(name: str, overrides: Sequence[str] = ()) -> Path:
+    from .runner import experiment_name
+
     cfg = make_config(name, overrides)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    EXPERIMENTS[name](cfg, out)
+    token = experiment_name.set(name)  # names the progress bar of its training runs
+    try:
+        EXPERIMENTS[name](cfg, out)
+    finally:
+        experiment_name.reset(token)
     return out
+
+
+MODULES = ("analysis", "learning", "nash_experiments")
 
 
 def _load_all() -> None:
     from . import analysis, learning, nash_experiments  # noqa: F401  (they register themselves)
+
+
+def list_experiments() -> list[tuple[str, str]]:
+    """(name, first docstring line) of every experiment, read from the modules' source.
+
+    Importing them would import torch, torchrl and matplotlib: tens of seconds on a loaded
+    machine just to print names.
+    """
+    found = []
+    for module in MODULES:
+        tree = ast.parse((Path(__file__).parent / f"{module}.py").read_text())
+        for node in tree.body:
+            if not isinstance(node, ast.FunctionDef):
+                continue
+            for deco in node.decorator_list:
+                if (isinstance(deco, ast.Call) and getattr(deco.func, "id", None) == "experiment"
+                        and deco.args and isinstance(deco.args[0], ast.Constant)):
+                    doc = (ast.get_docstring(node) or "").strip().splitlines()
+                    found.append((deco.args[0].value, doc[0] if doc else ""))
+    return sorted(found)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 
-from . import EXPERIMENTS, ExperimentError, _load_all, run_experiment
+from . import ExperimentError, list_experiments, run_experiment
 
 
 def add_parser(subparsers) -> None:
@@ -16,16 +17,38 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_experiment(args) -> int:
-    _load_all()
+    from .runner import RunsInterrupted
+
     if args.list or not args.name:
-        for name in sorted(EXPERIMENTS):
-            doc = (EXPERIMENTS[name].__doc__ or "").strip().splitlines()[0]
+        for name, doc in list_experiments():
             print(f"{name:20s} {doc}")
         return 0 if args.list else 2
+    signalled = []
+
+    def on_signal(signum, frame):
+        signalled.append(signum)
+        raise KeyboardInterrupt
+
+    # SIGTERM as Ctrl-C; a stop inside torch code can surface as another error, so whether
+    # a signal came is recorded here rather than read off the exception
+    old = signal.signal(signal.SIGTERM, on_signal)
+    old_int = signal.signal(signal.SIGINT, on_signal)
     try:
         out = run_experiment(args.name, args.overrides)
     except ExperimentError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"emfac: error: {e}", file=sys.stderr)
         return 2
+    except RunsInterrupted as e:
+        print(f"interrupted: {e}; run the same command again to go on", file=sys.stderr)
+        return 130
+    except BaseException:
+        if not signalled:
+            raise
+        print("interrupted; the finished training runs are kept in the job store: run the "
+              "same command again to go on", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
     print(f"wrote {out}/")
     return 0

@@ -57,8 +57,7 @@ def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
 
 
 def _run(cfg, jobs, out):
-    return run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers,
-                    desc=Path(out).name)
+    return run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers)
 
 
 def _final_rows(results):

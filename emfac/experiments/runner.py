@@ -7,18 +7,32 @@ experiments that share a store share the runs they both need. ``launcher=local``
 jobs in a pool of
 processes sized to the machine (one torch thread each); ``launcher=ray`` runs each job as a
 Ray task (Ray starts itself on this machine, or joins a cluster through ``RAY_ADDRESS``).
+
+Ctrl-C (or SIGTERM) stops the workers; the results stored so far stay, so running the same
+command again trains only what is missing. Job runs write no replay buffer (they are never
+resumed, only rerun); ``clean_store`` (``emfac clean``) removes their folders.
 """
 
 from __future__ import annotations
 
+import contextvars
 import csv
 import json
 import os
+import shutil
+import signal
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from emfac.trainer import atomic_write
+# the running experiment's name (set by run_experiment): the progress bar's label
+experiment_name: contextvars.ContextVar[str | None] = contextvars.ContextVar(
+    "experiment_name", default=None)
+
+
+class RunsInterrupted(Exception):
+    """The launcher was stopped by a signal; the finished results are in the store."""
 
 
 @dataclass(frozen=True)
@@ -31,17 +45,26 @@ class Job:
     tags: dict = field(default_factory=dict, hash=False, compare=False)
 
 
-def run_job(job: Job, runs_root: str) -> dict:
-    """Train one job to the end and return its summary with its metrics rows (a new process)."""
+def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
+    """Train one job to the end and return its summary with its metrics rows.
+
+    ``in_process``: the launcher's own process, where a signal stops the run after its
+    current update (``emfac.trainer.Interrupted``) instead of inside torch code.
+    """
     import torch
 
     from emfac.recipes import compose
-    from emfac.trainer import start_run
+    from emfac.trainer import start_run, stop_on_signals
 
     torch.set_num_threads(1)
-    overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false"]
+    overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
+                 "checkpoint.save_buffer=false"]
     trainer = start_run(compose(job.recipe, overrides))
-    summary = trainer.train()
+    if in_process:
+        with stop_on_signals(trainer):
+            summary = trainer.train()
+    else:
+        summary = trainer.train()
     with open(Path(summary["run_dir"]) / "metrics.csv", newline="") as f:
         rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
     return {**summary, "key": job.key, "tags": job.tags, "curve": rows}
@@ -60,42 +83,113 @@ def default_workers() -> int:
     return max(1, (os.cpu_count() or 1))
 
 
+def _ignore_sigint() -> None:
+    # a pool worker: Ctrl-C in the terminal reaches the whole process group, and the
+    # launcher, not each worker, decides what stops
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
-             workers: int | None = None, progress: bool = True, desc: str = "runs") -> list[dict]:
-    """Run what is not finished yet; return every job's result, in the order of ``jobs``."""
+             workers: int | None = None, progress: bool = True,
+             desc: str | None = None) -> list[dict]:
+    """Run what is not finished yet; return every job's result, in the order of ``jobs``.
+
+    On SIGINT/SIGTERM the workers are stopped and ``RunsInterrupted`` says how many results
+    the store holds.
+    """
     from tqdm import tqdm
+
+    from emfac.trainer import Interrupted, atomic_write
 
     store_dir = Path(store_dir)
     store_dir.mkdir(parents=True, exist_ok=True)
     runs_root = str(store_dir / "runs")
     todo = list({j.key: j for j in jobs if not (store_dir / f"{j.key}.json").exists()}.values())
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run", desc=desc,
-               disable=not progress)
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run",
+               desc=desc or experiment_name.get() or "runs", disable=not progress)
 
     def store(result):
         atomic_write(store_dir / f"{result['key']}.json", json.dumps(result) + "\n")
         bar.update(1)
 
+    def interrupted():
+        have = sum((store_dir / f"{j.key}.json").exists() for j in jobs)
+        return RunsInterrupted(f"{have} of {len(jobs)} training runs are finished and kept "
+                               f"in {store_dir}")
+
     try:
-        if not todo:
-            pass
-        elif launcher == "ray":
-            _run_ray(todo, runs_root, store)
-        elif launcher == "local":
-            workers = workers or default_workers()
-            if workers == 1:
-                for job in todo:
-                    store(run_job(job, runs_root))
+        with _sigterm_as_interrupt():
+            if not todo:
+                pass
+            elif launcher == "ray":
+                _run_ray(todo, runs_root, store)
+            elif launcher == "local":
+                workers = workers or default_workers()
+                if workers == 1:
+                    for job in todo:
+                        store(run_job(job, runs_root, in_process=True))
+                else:
+                    _run_pool(todo, runs_root, store, workers)
             else:
-                with ProcessPoolExecutor(workers) as pool:
-                    futures = [pool.submit(run_job, j, runs_root) for j in todo]
-                    for f in as_completed(futures):
-                        store(f.result())
-        else:
-            raise ValueError(f"unknown launcher {launcher!r}; known: local, ray")
+                raise ValueError(f"unknown launcher {launcher!r}; known: local, ray")
+    except (KeyboardInterrupt, Interrupted):
+        raise interrupted() from None
     finally:
         bar.close()
     return [json.loads((store_dir / f"{j.key}.json").read_text()) for j in jobs]
+
+
+class _sigterm_as_interrupt:
+    """SIGTERM raises KeyboardInterrupt in the main thread, so both stop the same way."""
+
+    def __enter__(self):
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGTERM, _raise_interrupt)
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _run_pool(jobs: list[Job], runs_root: str, store, workers: int) -> None:
+    pool = ProcessPoolExecutor(workers, initializer=_ignore_sigint)
+    try:
+        futures = [pool.submit(run_job, j, runs_root) for j in jobs]
+        for f in as_completed(futures):
+            store(f.result())
+    except BaseException:
+        # shutdown() alone waits for the running jobs, which may take an hour
+        for proc in list((pool._processes or {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def clean_store(store_dir: Path, everything: bool = False, dry_run: bool = False) -> int:
+    """Remove a job store's run folders (``everything``: the whole store); 0, or 2 if absent.
+
+    The ``<key>.json`` results are what experiments read, so without ``everything`` every
+    experiment still reuses its finished runs.
+    """
+    store_dir = Path(store_dir)
+    if not store_dir.is_dir():
+        print(f"emfac: error: {store_dir}: no job store here", flush=True)
+        return 2
+    target = store_dir if everything else store_dir / "runs"
+    size = sum(f.stat().st_size for f in target.rglob("*") if f.is_file()) if target.exists() else 0
+    verb = "would remove" if dry_run else "removed"
+    if not dry_run and target.exists():
+        shutil.rmtree(target)
+    kept = "" if everything else (
+        f" (kept the {len(list(store_dir.glob('*.json')))} finished results)")
+    print(f"{verb} {target} ({size / 1e6:.1f} MB){kept}")
+    return 0
 
 
 def _run_ray(jobs: list[Job], runs_root: str, store) -> None:
@@ -111,11 +205,16 @@ def _run_ray(jobs: list[Job], runs_root: str, store) -> None:
     try:
         remote = ray.remote(num_cpus=1)(run_job)
         pending = {remote.remote(j, os.path.abspath(runs_root)): j for j in jobs}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                pending.pop(ref)
-                store(ray.get(ref))
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    pending.pop(ref)
+                    store(ray.get(ref))
+        except BaseException:
+            for ref in pending:  # on a cluster shutdown() below would not stop them
+                ray.cancel(ref, force=True)
+            raise
     finally:
         if started_here:
             ray.shutdown()
