@@ -7,7 +7,7 @@ RECIPE ?= emfac_5v5
 ARGS ?=
 EXP ?= nash_verification
 
-.PHONY: venv test lint bench train eval experiment clean
+.PHONY: venv browser test lint bench train eval experiment clean
 
 venv: $(VENV)/.installed
 
@@ -17,10 +17,19 @@ $(VENV)/.installed: pyproject.toml
 	# torch first and by exact version, so pip takes the local CPU wheel and no resolver
 	# ever reaches for a CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,ray]'
+	$(BIN)/pip install --quiet -e '.[dev,ray,deploy]'
 	touch $@
 
-test: venv
+# Debian's Chromium for the replay's browser test (tests/test_replay_html.py), installed only
+# when missing; where it cannot be installed (no root, no apt) the browser tests are skipped.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	  { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+	      || echo "chromium could not be installed: the browser tests will be skipped"; \
+	    else echo "no chromium and no root apt-get: the browser tests will be skipped"; fi; }
+
+test: venv browser
 	$(BIN)/python -m pytest
 
 lint: venv
