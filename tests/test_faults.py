@@ -8,7 +8,6 @@ import math
 
 import pytest
 import torch
-
 from perimeter_defense import GROUP, PerimeterDefenseEnv, dynamics_table
 
 
@@ -95,7 +94,7 @@ def test_noise_has_the_stated_sigma_on_positions_and_angles_only():
 def test_actuator_lag_scales_the_autopilot_tau():
     n, B = 4, (8,)
     acts = _actions((*B, n), 1)
-    kw = dict(batch_size=B, seed=2, wind=False)
+    kw = {"batch_size": B, "seed": 2, "wind": False}
     obs1, _, _ = _play(PerimeterDefenseEnv(n, **kw), acts)
     obs2, _, _ = _play(PerimeterDefenseEnv(n, actuator_tau_scale=2.0, **kw), acts)
     table = dynamics_table()
@@ -115,7 +114,7 @@ def test_actuator_lag_scales_the_autopilot_tau():
 def test_gust_adds_a_horizontal_one_minus_cos_pulse():
     n, B, dt, G, D = 3, (6,), 0.05, 0.3, 0.5
     acts = _actions((*B, n), 1)
-    base = dict(batch_size=B, seed=4)
+    base = {"batch_size": B, "seed": 4}
     obs0, st0, _ = _play(PerimeterDefenseEnv(n, **base), acts)
     # a zero-speed gust is no gust, bit for bit
     _, st_zero, _ = _play(PerimeterDefenseEnv(n, wind_gust_rate=1 / dt, **base), acts)
