@@ -6,6 +6,8 @@
     emfac recipes
     emfac summary <run-dir> ...               (mean and spread over seeds)
     emfac experiment <name> [key=value ...]   (Section V figures and tables into reports/)
+    emfac export <run-dir> [--format onnx|torchscript] [--out DIR]   (one file per defender)
+    emfac replay <run-dir> [--episode K] [--out replay.html]      (an interactive 3D page)
     emfac clean [--all] [--jobs DIR]          (free the experiments' job store)
 
 Bad input (unknown recipe or key, malformed scale, non-positive budgets) prints one line
@@ -58,6 +60,9 @@ def _parser() -> argparse.ArgumentParser:
     from emfac.experiments.cli import add_parser as add_experiment_parser
 
     add_experiment_parser(sub)
+    from emfac.deploy_cli import add_parsers as add_deploy_parsers
+
+    add_deploy_parsers(sub)
     return p
 
 
@@ -175,7 +180,8 @@ def main(argv=None) -> int:
     try:
         commands = {"train": cmd_train, "eval": cmd_eval, "recipes": cmd_recipes,
                     "summary": cmd_summary, "clean": cmd_clean,
-                    "experiment": lambda a: a.func(a)}
+                    "experiment": lambda a: a.func(a),
+                    "export": lambda a: a.func(a), "replay": lambda a: a.func(a)}
         return commands[args.command](args)
     except RecipeError as e:
         print(f"emfac: error: {e}", file=sys.stderr)

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
-from emfac.modules.mlp import ACTIVATIONS, PerAgentLinear, PerAgentMLP
+from emfac.modules.mlp import ACTIVATIONS, PerAgentLayerNorm, PerAgentLinear, PerAgentMLP
 from emfac.registry import ACTOR_UPDATES, LOSSES
 
 
@@ -99,11 +99,17 @@ def agent_forward(mlp: nn.Module, x: torch.Tensor, k: int, n_agents: int) -> tor
     broadcast to every agent and agent k's output is kept (correct, n times the work).
     """
     if isinstance(mlp, PerAgentMLP):
+        if mlp.share_params:
+            raise ValueError("agent_forward: a shared-parameter network has no per-agent slice")
         batch = x.shape[:-1]
+        x = mlp.front(x)
         h = x.reshape(1, -1, x.shape[-1])
         for layer in mlp.net:
             if isinstance(layer, PerAgentLinear):
                 h = torch.baddbmm(layer.bias[k:k + 1], h, layer.weight[k:k + 1])
+            elif isinstance(layer, PerAgentLayerNorm):
+                h = torch.nn.functional.layer_norm(h, (layer.features,)) \
+                    * layer.weight[k:k + 1] + layer.bias[k:k + 1]
             else:
                 h = layer(h)
         return h.reshape(*batch, h.shape[-1])
@@ -138,6 +144,12 @@ class SequentialActorUpdate:
         self.fixed_order = bool(fixed_order)
         self.n = int(trainer.info["n_agents"])
         self.actor_mlp = _actor_mlp(trainer.actor)
+        if getattr(self.actor_mlp, "share_params", False):
+            from emfac.recipes import RecipeError
+
+            raise RecipeError(f"recipe {trainer.cfg.recipe!r}: the sequential (heterogeneous-"
+                              "agent) update needs one actor per agent; set "
+                              "algo.share_params=false")
         # one Adam per agent slice (see SlicewiseAdam); replaces the joint Adam in place, so the
         # trainer's checkpoints save and restore it unchanged
         trainer.actor_opt = SlicewiseAdam(trainer.loss.actor_params, self.n,

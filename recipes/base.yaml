@@ -21,6 +21,12 @@ algo:
   mlp: per_agent       # per_agent (batched matmul) | multiagent_mlp (TorchRL MultiAgentMLP)
   hidden: [128, 128]
   activation: relu
+  # network options (docs/learning.md); the paper: one network per agent, type as type/15
+  share_params: false  # true: one actor and one critic for all defenders (+ one-hot agent id)
+  type_input: scalar   # scalar: type/15 only (the paper's observation) | onehot: + its one-hot
+  input_norm: false    # LayerNorm on the network input (HARL's feature normalisation)
+  init: default        # default (nn.Linear) | orthogonal (HARL: hidden gain sqrt 2, zero bias)
+  actor_out_gain: 0.01 # the actor's output-layer gain under init=orthogonal (HARL)
   exploration_noise: 0.1
   policy_noise: 0.2
   noise_clip: 0.5

@@ -297,15 +297,14 @@ def test_nograd_wrapper_hides_parameters():
 
 
 def _cfg(n, name):
+    """The emfac recipe at n per side with the ``name`` critic input and small networks."""
     from omegaconf import OmegaConf
 
-    return OmegaConf.create({
-        "algo": {"critic_input": name, "mlp": "per_agent", "hidden": [16, 16], "activation": "relu",
-                 "num_qvalue_nets": 2, "policy_noise": 0.2, "noise_clip": 0.5,
-                 "loss_function": "l2", "policy_delay": 1, "vmap_critics": True,
-                 "emfac": SMALL},
-        "trainer": {"gamma": 0.99},
-    })
+    from emfac.recipes import compose
+
+    cfg = compose(f"emfac_{n}v{n}", [f"algo.critic_input={name}", "algo.hidden=[16,16]",
+                                     "algo.policy_delay=1"])
+    return OmegaConf.merge(cfg, {"algo": {"emfac": SMALL}})
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))

@@ -75,3 +75,49 @@ def test_maddpg_critic_values_unchanged_by_the_gradient_masking():
     a = td.get(ACTION).clone().requires_grad_(True)
     masked = builder.build(td.clone().set(ACTION, a))
     torch.testing.assert_close(masked, plain)
+
+
+def test_type_onehot_reads_the_observation_type():
+    from emfac.modules.mlp import TypeOneHot
+
+    types = torch.tensor([0, 3, 15, 8])
+    x = torch.zeros(4, 10)
+    x[:, 8] = types / 15
+    out = TypeOneHot(8)(x)
+    assert out.shape == (4, 26)
+    torch.testing.assert_close(out[:, :10], x)
+    torch.testing.assert_close(out[:, 10:], torch.nn.functional.one_hot(types, 16).float())
+
+
+@pytest.mark.parametrize("recipe", ["itd3_3v3", "matd3_3v3", "emfac_3v3", "mtmfac_3v3"])
+def test_shared_params_one_network_for_every_agent(recipe):
+    """share_params: exchangeable agents; two agents with the same observation act alike (a
+    shared actor), and the actor holds one weight stack."""
+    torch.manual_seed(0)
+    trainer = _trainer(recipe, ["algo.share_params=true", "algo.type_input=onehot",
+                                "algo.input_norm=true", "algo.init=orthogonal"])
+    net = trainer.actor.module
+    assert all(p.shape[0] == 1 for p in net.parameters())
+    td = _batch(trainer)
+    obs = td.get(("defenders", "observation")).clone()
+    obs[..., 1, :] = obs[..., 0, :]
+    act = trainer.actor(td.clone().set(("defenders", "observation"), obs)).get(ACTION)
+    torch.testing.assert_close(act[..., 1, :], act[..., 0, :])
+    out = trainer.update(td)  # one full update runs with every option on
+    assert torch.isfinite(out["loss_critic"])
+
+
+def test_orthogonal_init_starts_near_the_zero_action():
+    torch.manual_seed(0)
+    trainer = _trainer("itd3_3v3", ["algo.init=orthogonal"])
+    act = trainer.actor(_batch(trainer)).get(ACTION)
+    assert act.abs().max() < 0.1
+    default = _trainer("itd3_3v3").actor(_batch(trainer)).get(ACTION)
+    assert default.abs().max() > 0.1
+
+
+def test_sequential_update_refuses_shared_actors():
+    from emfac.recipes import RecipeError
+
+    with pytest.raises(RecipeError, match="share_params"):
+        _trainer("hatd3_2v2", ["algo.share_params=true"])

@@ -28,6 +28,9 @@ class CriticInputBuilder(TensorDictModuleBase):
 
     out_keys: ClassVar[list] = [CRITIC_INPUT]
     out_dim: int
+    obs_first: ClassVar[bool] = True
+    """The output starts with the agent's own observation (or a reweighting of it that keeps
+    the ``self`` block), so the observation's type feature sits at the same index."""
 
     def forward(self, td):
         td.set(CRITIC_INPUT, self.build(td))
@@ -55,6 +58,8 @@ class GlobalStateJointAction(CriticInputBuilder):
     ``grad_{theta_i} J = E[grad_{theta_i} pi_i(o_i) grad_{a_i} Q_i(s, a_1..a_n)]``, the
     other agents' actions given).
     """
+
+    obs_first: ClassVar[bool] = False
 
     def __init__(self, info: dict, own_action_gradient: bool = True):
         super().__init__()

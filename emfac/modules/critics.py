@@ -4,7 +4,7 @@ from __future__ import annotations
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
 from emfac.modules.critic_inputs import CRITIC_INPUT
-from emfac.modules.mlp import make_mlp
+from emfac.modules.mlp import make_mlp, network_options, obs_type_index
 from emfac.registry import CRITIC_INPUTS
 
 STATE_ACTION_VALUE = ("defenders", "state_action_value")
@@ -15,6 +15,8 @@ def make_qvalue(info: dict, cfg) -> TensorDictSequential:
     mlp = make_mlp(
         cfg.algo.mlp, info["n_agents"], builder.out_dim, 1,
         hidden=list(cfg.algo.hidden), activation=cfg.algo.activation,
+        **network_options(cfg, info, obs_type_index(info) if builder.obs_first else None,
+                          agent_id=not builder.obs_first),
     )
     head = TensorDictModule(mlp, in_keys=[CRITIC_INPUT], out_keys=[STATE_ACTION_VALUE])
     return TensorDictSequential(builder, head)

@@ -31,6 +31,7 @@ ATTACKER_COLOUR = "#d62728"
 MAX_FRAMES = 150
 
 
+@torch.no_grad()
 def record_episode(env: PerimeterDefenseEnv, policy, max_steps: int | None = None,
                    skip_episodes: int = 0) -> dict:
     """Every step of one episode of a single game (``batch_size=()``): positions, flags, B*,

@@ -1,0 +1,120 @@
+"""What a trained run has learnt: the critic's fit against Monte-Carlo returns and the
+actor's action statistics per control paradigm (docs/learning.md).
+
+    python -m emfac.diagnostics RUN_DIR [--games 64] [--head 50]
+
+Plays ``--games`` evaluation games with the deterministic actor (the evaluation seed) and
+records every live defender-step. For each one it compares the first critic's value
+``Q_1(s, pi(s))`` with the discounted return actually collected from there on,
+``G_t = sum_k gamma^k r_{t+k}`` (the defender's own rewards until it is done). Returns near
+the episode cap are cut short by the truncation, so the fit is reported on the first
+``--head`` steps of each game, where ``gamma^head`` of the tail is what the cut can hide.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+ACTION = ("defenders", "action")
+PARADIGMS = {"missile": range(0, 8), "acceleration": range(8, 12), "velocity": range(12, 16)}
+
+
+def _critic_value(trainer, td) -> torch.Tensor:
+    """``Q_1`` of every agent ``(*B, n)`` at ``td``'s action (TD3: the first twin)."""
+    m = trainer.loss.module
+    if hasattr(m, "qvalue_network"):
+        net, params = m.qvalue_network, m.qvalue_network_params[0]
+    else:
+        net, params = m.value_network, m.value_network_params
+    with params.to_module(net, preserve_module_state=False):
+        out = net(td.select(*net.in_keys, strict=False))
+    q = out.get(net.out_keys[-1])
+    if q.dim() == len(td.batch_size) + 1:  # a team critic: one value for every agent
+        q = q.unsqueeze(-2).expand(*q.shape[:-1], trainer.info["n_agents"], 1)
+    return q.squeeze(-1)
+
+
+@torch.no_grad()
+def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
+    """The critic-fit and action statistics of ``trainer``'s current actor and critic."""
+    from emfac.envs import make_env
+
+    cfg = trainer.cfg
+    gamma = float(cfg.trainer.gamma)
+    env = make_env(cfg, games, seed=int(cfg.eval.seed))
+    td = env.reset()
+    finished = torch.zeros(games, dtype=torch.bool)
+    steps = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(int(cfg.eval.max_steps)):
+            td = trainer.actor(td)
+            q = _critic_value(trainer, td) if trainer.learn else None
+            td, nxt_root = env.step_and_maybe_reset(td)
+            nxt = td["next"]
+            live = ~td.get(("defenders", "done")).squeeze(-1) if ("defenders", "done") in \
+                td.keys(True) else torch.ones(games, trainer.info["n_agents"], dtype=torch.bool)
+            steps.append({
+                "q": q, "reward": nxt.get(("defenders", "reward")).squeeze(-1),
+                "done": nxt.get(("defenders", "done")).squeeze(-1),
+                "live": live & ~finished.unsqueeze(-1),
+                "action": td.get(ACTION), "type": td.get(("defenders", "dynamics_type")),
+            })
+            finished |= nxt["done"].reshape(games)
+            if finished.all():
+                break
+            td = nxt_root
+    T = len(steps)
+    ret = torch.zeros_like(steps[0]["reward"])
+    returns = [None] * T
+    for t in reversed(range(T)):
+        s = steps[t]
+        ret = s["reward"] + gamma * (~s["done"]).float() * ret
+        returns[t] = ret
+    live = torch.stack([s["live"] for s in steps])
+    heads = torch.zeros_like(live)
+    heads[:head] = True
+    sel = live & heads
+    out = {"games": games, "steps": T, "defender_steps": int(live.sum())}
+    G = torch.stack(returns)
+    if trainer.learn:
+        Q = torch.stack([s["q"] for s in steps])
+        q, g = Q[sel].double(), G[sel].double()
+        out.update(
+            q_mean=q.mean().item(), mc_return_mean=g.mean().item(),
+            q_bias=(q - g).mean().item(), q_rmse=(q - g).pow(2).mean().sqrt().item(),
+            q_mc_corr=torch.corrcoef(torch.stack([q, g]))[0, 1].item(),
+        )
+    a = torch.stack([s["action"] for s in steps])  # (T, E, n, 2)
+    ty = torch.stack([s["type"] for s in steps])
+    for name, types in PARADIGMS.items():
+        m = live & (ty >= types.start) & (ty < types.stop)
+        if m.any():
+            x = a[m]
+            out[f"{name}_abs_action"] = x.abs().mean().item()
+            out[f"{name}_saturated"] = (x.abs() > 0.99).float().mean().item()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m emfac.diagnostics", description=__doc__)
+    p.add_argument("run_dir")
+    p.add_argument("--games", type=int, default=64)
+    p.add_argument("--head", type=int, default=50)
+    args = p.parse_args(argv)
+    from emfac.recipes import load_run_config
+    from emfac.trainer import Trainer
+
+    run_dir = Path(args.run_dir)
+    trainer = Trainer(load_run_config(run_dir), run_dir)
+    trainer.load_checkpoint()
+    print(json.dumps(rollout_stats(trainer, args.games, args.head), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
