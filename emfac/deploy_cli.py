@@ -40,12 +40,12 @@ def cmd_export(args) -> int:
 
 def cmd_replay(args) -> int:
     from omegaconf import OmegaConf
+    from perimeter_defense.replay_html import episode_title, record_episode, write_html
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from emfac.envs import env_class
     from emfac.export import load_run
     from emfac.recipes import RecipeError
-    from perimeter_defense.replay_html import episode_title, record_episode, write_html
 
     if args.episode < 0:
         raise RecipeError(f"replay: --episode must be >= 0, got {args.episode}")
