@@ -6,14 +6,14 @@ import argparse
 
 import torch
 
-from . import algo_bench, env_bench, train_bench
+from . import algo_bench, env_bench, inference_bench, train_bench
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--batches", default="1,64,256")
-    parser.add_argument("--only", choices=["env", "train", "algos"], default=None)
+    parser.add_argument("--only", choices=["env", "train", "algos", "inference"], default=None)
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: torch's choice, the machine's cores)")
     args = parser.parse_args(argv)
@@ -29,6 +29,9 @@ def main(argv=None) -> None:
         # sequential update's cost (HATD3) at 10, 20 and 50 per side
         algo_bench.run(scales=(20,))
         algo_bench.run(scales=(10, 50), variants=["itd3", "matd3", "hatd3"])
+    if args.only in (None, "inference"):
+        # single-observation latency of one defender's actor (torch, TorchScript, ONNX Runtime)
+        inference_bench.run()
     if args.device == "cpu" and torch.cuda.is_available():
         print("(a GPU is present: rerun with --device cuda --batches 256,1024,4096)")
 
