@@ -90,11 +90,12 @@ def run_experiment(name: str, overrides: Sequence[str] = ()) -> Path:
     return out
 
 
-MODULES = ("analysis", "learning", "nash_experiments")
+MODULES = ("analysis", "deployment", "learning", "nash_experiments")
 
 
 def _load_all() -> None:
-    from . import analysis, learning, nash_experiments  # noqa: F401  (they register themselves)
+    # they register themselves
+    from . import analysis, deployment, learning, nash_experiments  # noqa: F401
 
 
 def list_experiments() -> list[tuple[str, str]]:
