@@ -51,7 +51,7 @@ def experiment(name: str, defaults: dict | None = None) -> Callable:
 
 
 def make_config(name: str, overrides: Sequence[str] = ()):
-    known = dict(list_experiments())
+    known = {**dict(list_experiments()), **EXPERIMENTS}  # and any registered elsewhere
     if name not in known:  # said before the experiments (and torch) are imported
         raise ExperimentError(f"unknown experiment {name!r}; known: {', '.join(sorted(known))}")
     _load_all()

@@ -1,0 +1,288 @@
+"""What a person meets around a training run: Ctrl-C, damaged files, typos, disk, feedback.
+
+The signal and timing tests drive the installed ``emfac`` console script in a subprocess,
+as a terminal would.
+"""
+import csv
+import functools
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from test_trainer_common import TINY, game  # noqa: F401
+
+from emfac.cli import main
+from emfac.recipes import compose
+from emfac.trainer import start_run
+
+EMFAC = str(Path(sys.executable).parent / "emfac")
+# a run that would take minutes: it is still training when the signal comes
+LONG = [
+    "trainer.total_frames=200000", "trainer.frames_per_batch=256", "env.num_envs=8",
+    "trainer.updates_per_batch=4", "trainer.init_random_frames=256",
+    "trainer.learning_starts=256", "trainer.batch_size=32", "algo.hidden=[16,16]",
+    "eval.episodes=4", "eval.num_envs=4", "eval.every_frames=1024", "logger.every_frames=512",
+    "checkpoint.every_frames=1000000", "trainer.buffer_size=20000", "env.kwargs.max_steps=40",
+    "trainer.num_threads=1", "trainer.progress=false",
+]
+
+
+def rows(run: Path):
+    with open(run / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _wait_for(cond, timeout=120.0, proc=None):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"exited early ({proc.returncode}): {proc.stderr.read()}")
+        time.sleep(0.2)
+    raise AssertionError("timed out")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_checkpoints_exits_130_with_one_line_and_resume_loses_no_row(tmp_path, sig):
+    run = tmp_path / "runs" / "itd3_2v2" / "sig"
+    proc = subprocess.Popen([EMFAC, "train", "itd3_2v2", *LONG, "run.id=sig"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # in the middle of learning: a few rows written, updates running
+    _wait_for(lambda: (run / "metrics.csv").exists() and len(rows(run)) >= 3, proc=proc)
+    assert not (run / "checkpoints" / "last.pt").exists()  # only the signal writes one
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Error" not in err
+    lines = err.strip().splitlines()
+    assert lines[0] == f"run dir: {run.relative_to(tmp_path)}"
+    assert len(lines) == 2, err  # the interruption says one line
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+    assert lines[1] == (f"interrupted at {ckpt['frames']} frames; resume with: "
+                        f"emfac train --resume {run.relative_to(tmp_path)}")
+    assert ckpt["frames"] > 0 and ckpt["updates"] > 0 and ckpt["rows"] == len(rows(run))
+    assert not (run / "summary.json").exists()
+
+    total = (ckpt["frames"] // 512 + 3) * 512
+    assert main(["train", "--resume", str(run), f"trainer.total_frames={total}"]) == 0
+    frames = [int(r["frames"]) for r in rows(run)]
+    assert frames == list(range(512, total + 1, 512))  # none lost, none twice
+    updates = [int(r["updates"]) for r in rows(run)]
+    assert updates == sorted(updates) and updates[-1] > ckpt["updates"]
+    assert json.loads((run / "summary.json").read_text())["frames"] == total
+
+
+def _interrupted_run():
+    """A run with two checkpoints (last.pt at 128 frames, prev.pt at 64) and a buffer."""
+    trainer = start_run(compose("itd3_2v2", TINY + ["run.id=r"]))
+    trainer.train()
+    d = trainer.run_dir / "checkpoints"
+    assert torch.load(d / "prev.pt", weights_only=True)["frames"] == 64
+    return trainer.run_dir, d
+
+
+DAMAGE = {
+    "truncated": lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 3]),
+    "garbage": lambda p: p.write_bytes(os.urandom(4096)),
+    "empty": lambda p: p.write_bytes(b""),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_corrupt_last_checkpoint_falls_back_to_the_previous_one(damage, capsys):
+    run, d = _interrupted_run()
+    DAMAGE[damage](d / "last.pt")
+    assert main(["train", "--resume", str(run), "trainer.total_frames=192", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert f"{d / 'last.pt'} is corrupt" in err
+    assert f"resuming from the previous checkpoint {d / 'prev.pt'} (64 frames)" in err
+    assert "Traceback" not in err
+    # the buffer belongs to the lost checkpoint: an empty one refills, and says so
+    assert "the replay buffer starts empty and refills" in err
+    frames = [int(r["frames"]) for r in rows(run)]
+    assert frames == [32, 64, 96, 128, 160, 192]  # rows after prev.pt were rewritten
+    # the damaged file was not kept as the previous checkpoint
+    assert torch.load(d / "prev.pt", weights_only=True)["frames"] in (64, 128, 160)
+
+    DAMAGE[damage](d / "last.pt")
+    assert main(["eval", str(run), "eval.episodes=4"]) == 0
+    out, err = capsys.readouterr()
+    assert f"evaluating the previous checkpoint {d / 'prev.pt'}" in err
+    assert json.loads(out)["checkpoint"] == str(d / "prev.pt")
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_nothing_usable_left_is_one_line_and_exit_2(damage, capsys):
+    run, d = _interrupted_run()
+    DAMAGE[damage](d / "last.pt")
+    DAMAGE[damage](d / "prev.pt")
+    for argv in (["train", "--resume", str(run), "trainer.total_frames=256"],
+                 ["eval", str(run)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("emfac: error: ") and len(err.strip().splitlines()) == 1
+        assert f"{d / 'last.pt'} is corrupt" in err and f"{d / 'prev.pt'} is corrupt" in err
+        assert "no usable checkpoint is left" in err
+    (d / "prev.pt").unlink()
+    assert main(["eval", str(run)]) == 2
+    assert "no usable checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_corrupt_buffer_means_a_refilled_buffer_and_a_warning(damage, capsys):
+    run, d = _interrupted_run()
+    DAMAGE[damage](d / "buffer.pt")
+    assert main(["train", "--resume", str(run), "trainer.total_frames=256", "--json"]) == 0
+    out, err = capsys.readouterr()
+    lines = [x for x in err.splitlines() if "buffer.pt" in x]
+    assert len(lines) == 1 and "Traceback" not in err
+    assert lines[0].startswith(f"emfac: warning: {d / 'buffer.pt'} is corrupt (")
+    assert lines[0].endswith("; the replay buffer starts empty and refills")
+    assert json.loads(out)["frames"] == 256
+
+
+def test_the_saved_buffer_holds_what_was_collected_not_the_capacity():
+    trainer = start_run(compose("itd3_2v2", [*TINY, "trainer.buffer_size=100000"]))
+    trainer.train()
+    d = trainer.run_dir / "checkpoints"
+    # 128 frames of 2 agents; the whole 1e5 ring would be about 35 MB
+    assert (d / "buffer.pt").stat().st_size < 200_000
+    resumed = start_run(compose("itd3_2v2", [*TINY, "trainer.buffer_size=100000"]))
+    resumed.run_dir = trainer.run_dir
+    resumed.load_checkpoint()
+    assert len(resumed.buffer) == len(trainer.buffer) == 128
+
+
+def test_resuming_to_fewer_frames_than_trained_is_refused(capsys):
+    run, _ = _interrupted_run()
+    config = (run / "config.yaml").read_text()
+    assert main(["train", "--resume", str(run), "trainer.total_frames=64"]) == 2
+    err = capsys.readouterr().err
+    assert "has already trained 128 frames" in err and err.startswith("emfac: error:")
+    assert (run / "config.yaml").read_text() == config
+
+
+def test_summary_skips_runs_without_a_summary(capsys):
+    run, _ = _interrupted_run()
+    unfinished = start_run(compose("itd3_2v2", TINY + ["run.id=u"])).run_dir
+    assert main(["summary", str(run), str(unfinished)]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["runs"] == 1
+    assert f"skipping {unfinished}: no summary.json" in err
+    assert main(["summary", str(unfinished)]) == 2
+
+
+@functools.cache
+def _python_seconds(code: str) -> float:
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True)
+    return time.perf_counter() - t
+
+
+@pytest.mark.parametrize("argv", [
+    ["train", "itd3_5v5", "trainer.totl_frames=10"],
+    ["train", "itd3_5vv5"],
+    ["train", "nosuch_5v5"],
+    ["experiment", "nosuch"],
+    ["experiment", "--list"],
+])
+def test_a_typo_is_reported_before_torch_is_imported(argv, tmp_path):
+    # the same interpreter importing what training needs: what the typo must not wait for
+    heavy = _python_seconds("import torch, torchrl, tensordict")
+    t = time.perf_counter()
+    res = subprocess.run([sys.executable, "-X", "importtime", "-m", "emfac.cli", *argv],
+                         capture_output=True, text=True, check=False)
+    took = time.perf_counter() - t
+    assert res.returncode == (0 if "--list" in argv else 2), res.stderr
+    imported = {line.split("|")[-1].strip() for line in res.stderr.splitlines()
+                if line.startswith("import time:")}
+    assert "torch" not in imported and "torchrl" not in imported
+    assert took < heavy
+    if "--list" in argv:
+        assert "main_results" in res.stdout and "nash_verification" in res.stdout
+    else:
+        said = [x for x in res.stderr.splitlines() if not x.startswith("import time:")]
+        assert len(said) == 1 and said[0].startswith("emfac: error:")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_experiment_list_matches_the_registry():
+    from emfac.experiments import EXPERIMENTS, _load_all, list_experiments
+
+    _load_all()
+    assert list_experiments() == sorted(
+        (n, (f.__doc__ or "").strip().splitlines()[0]) for n, f in EXPERIMENTS.items())
+
+
+SLOW_EXPERIMENT = """
+import sys
+from pathlib import Path
+from emfac.experiments import experiment
+from emfac.experiments.runner import Job, run_jobs
+from emfac.cli import main
+
+TINY = {tiny!r}
+LONG = {long!r}
+
+@experiment("lifecycle_test")
+def lifecycle_test(cfg, out):
+    '''One short run and one that would take minutes.'''
+    run_jobs([Job("short", "itd3_2v2", tuple(TINY)), Job("long", "itd3_2v2", tuple(LONG))],
+             Path(cfg.jobs), launcher="local", workers=2)
+
+if __name__ == "__main__":  # the pool's workers start by importing this file
+    sys.exit(main(["experiment", "lifecycle_test", "out={out}"]))
+"""
+
+
+def test_an_interrupted_experiment_stops_its_workers_and_keeps_finished_runs(tmp_path):
+    script = tmp_path / "exp.py"
+    script.write_text(textwrap.dedent(SLOW_EXPERIMENT).format(
+        tiny=TINY, long=LONG, out=tmp_path))
+    # a session of its own, like a terminal's foreground job: Ctrl-C reaches every process
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    store = tmp_path / "jobs"
+    _wait_for(lambda: (store / "short.json").exists(), proc=proc)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "interrupted: 1 of 2 training runs are finished and kept in" in err
+    assert (store / "short.json").exists() and not (store / "long.json").exists()
+    time.sleep(0.5)
+    # no worker is left running (an exited one may linger as a zombie where init does not
+    # reap, as in some containers)
+    ps = subprocess.run(["ps", "-o", "stat=,args=", "-g", str(proc.pid)],
+                        capture_output=True, text=True, check=False).stdout.splitlines()
+    assert [x for x in ps if not x.strip().startswith("Z")] == []
+
+
+def test_clean_removes_the_run_folders_and_keeps_the_results(tmp_path, capsys):
+    from emfac.experiments import run_experiment
+
+    args = ["budget=smoke", "workers=1", f"out={tmp_path / 'main'}", "algos=[itd3]"]
+    run_experiment("main_results", args)
+    store = tmp_path / "main" / "jobs"
+    assert (store / "runs").exists()
+    assert not list((store / "runs").rglob("buffer.pt"))  # job runs are never resumed
+    assert main(["clean", "--jobs", str(store), "--dry-run"]) == 0
+    assert "would remove" in capsys.readouterr().out and (store / "runs").exists()
+    assert main(["clean", "--jobs", str(store)]) == 0
+    assert "kept the 1 finished results" in capsys.readouterr().out
+    assert not (store / "runs").exists() and len(list(store.glob("*.json"))) == 1
+    stamp = next(store.glob("*.json")).stat().st_mtime_ns
+    run_experiment("main_results", args)  # still reused
+    assert next(store.glob("*.json")).stat().st_mtime_ns == stamp
+    assert main(["clean", "--jobs", str(store), "--all"]) == 0
+    assert not store.exists()
+    assert main(["clean", "--jobs", str(store)]) == 2
