@@ -37,4 +37,22 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import signal
+    import sys
+
+    signalled = []
+
+    def _stop(signum, frame):
+        signalled.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        main()
+    except BaseException:
+        # Ctrl-C inside torch code can surface as another exception: say what happened
+        if not signalled:
+            raise
+        print("benchmark interrupted; the numbers printed so far stand", file=sys.stderr)
+        sys.exit(130)

@@ -23,9 +23,16 @@ Every type tracks its commanded velocity ``speed * heading`` through a first-ord
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
+
+# ``python -m perimeter_defense.dynamics`` runs this file again as __main__ after the package
+# imported it, and runpy warns about the second copy; the table printer keeps no state that
+# the two copies could disagree on.
+warnings.filterwarnings("ignore", message="'perimeter_defense.dynamics' found in sys.modules",
+                        category=RuntimeWarning)
 
 MISSILE, ACCELERATION, VELOCITY = 0, 1, 2
 PARADIGM_NAMES = ("missile", "acceleration", "velocity")
