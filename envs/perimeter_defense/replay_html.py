@@ -143,7 +143,7 @@ def build_figure(ep: dict, title: str | None = None):
         name="breach point B*", hovertext=[f"B* of attacker {j}" for j in range(m)],
         hoverinfo="text"))
     dt = ep["dt"]
-    styles = {"capture": ("x", "black", "capture"), "breach": ("circle-open", ATTACKER_COLOUR,
+    styles = {"capture": ("cross", "black", "capture"), "breach": ("circle-open", ATTACKER_COLOUR,
                                                                "breach"),
               "loss": ("square-open", "#555555", "defender lost")}
     for kind, (symbol, colour, label) in styles.items():
@@ -157,7 +157,7 @@ def build_figure(ep: dict, title: str | None = None):
                 + f" at t = {e['step'] * dt:.2f} s" for e in ev]
         data.append(go.Scatter3d(
             x=_r(w[:, 0]), y=_r(w[:, 1]), z=_r(w[:, 2]), mode="markers",
-            marker={"symbol": symbol, "size": 7, "color": colour, "line": {"width": 2}},
+            marker={"symbol": symbol, "size": 7, "color": colour},
             name=f"{label} (where, when)", hovertext=text, hoverinfo="text"))
     # the animated bodies: their current positions, and the events so far
     stride = max(1, math.ceil(T / MAX_FRAMES))
@@ -211,7 +211,7 @@ def build_figure(ep: dict, title: str | None = None):
                # equal axes: one unit is as long on every axis
                "aspectmode": "manual",
                "aspectratio": {"x": 1, "y": 1, "z": ztop / (2 * extent)},
-               "camera": {"eye": {"x": 0.95, "y": -0.95, "z": 0.65}}},
+               "camera": {"eye": {"x": 1.1, "y": -1.1, "z": 0.7}}},
         legend={"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.7)"},
         margin={"l": 0, "r": 0, "t": 40, "b": 0},
         updatemenus=[play], sliders=[slider],
