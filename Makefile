@@ -7,7 +7,7 @@ RECIPE ?= emfac_5v5
 ARGS ?=
 EXP ?= nash_verification
 
-.PHONY: venv browser test lint bench train eval experiment clean
+.PHONY: venv browser test lint bench train eval eval-needs-run experiment clean
 
 venv: $(VENV)/.installed
 
@@ -41,8 +41,12 @@ bench: venv
 train: venv
 	$(BIN)/emfac train $(RECIPE) $(ARGS)
 
-eval: venv
+# the missing RUN is said before any installing
+eval: eval-needs-run venv
 	$(BIN)/emfac eval $(RUN) $(ARGS)
+
+eval-needs-run:
+	@test -n "$(RUN)" || { echo "make eval: give the run, RUN=runs/<recipe>/<run-id>" >&2; exit 2; }
 
 experiment: venv
 	$(BIN)/emfac experiment $(EXP) $(ARGS)
