@@ -62,14 +62,15 @@ def test_smoke_budget_writes_table_and_png(tmp_path):
     png = out / "deployment.png"
     assert png.exists() and png.stat().st_size > 10_000
     rows = list(csv.DictReader((out / "deployment.csv").read_text().splitlines()))
-    assert len(rows) == 9 * 2  # conditions x (2v2, 5v5)
+    assert len(rows) == 2 * 9 * 2  # (emfac, the scripted yardstick) x conditions x scales
     assert {r["scale"] for r in rows} == {"2v2", "5v5"}
+    assert {r["policy"] for r in rows} == {"emfac", "rule_based"}
     for r in rows:
         assert 0 <= float(r["success_%"]) <= 100
     lost = [r for r in rows if r["condition"].startswith("defender lost")]
     assert all(float(r["success_%"]) <= 100 * (1 - 1 / int(r["scale"][0])) + 1e-6 for r in lost)
     runs = list(csv.DictReader((out / "deployment_runs.csv").read_text().splitlines()))
-    assert all(float(r["parity_max_abs_diff"]) <= 1e-5 for r in runs)
+    assert all(float(r["parity_max_abs_diff"]) <= 1e-5 for r in runs if r["policy"] == "emfac")
     summary = (out / "summary.md").read_text()
     assert "98.78" in summary and "| nominal | 2v2 |" in summary
     assert (out / "policies").is_dir()

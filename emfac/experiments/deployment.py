@@ -8,7 +8,9 @@ a generator of their own): nominal, then each fault of docs/environment.md ("Fau
 then all together. Outcomes are the environment's own episode metrics at each game's first
 ``done``; the table gives their mean over the episodes, then mean and spread over the seeds.
 Episodes are capped at ``max_steps`` (default: the game's, whatever cap the run trained with;
-the policy does not observe time).
+the policy does not observe time). With ``reference=true`` the scripted rule-based defence is
+played on the same games under the same faults, as a yardstick for what each fault costs a
+competent controller (it reads the true breach point besides its faulty observation).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ DEFAULTS = {
     "noise_position": 0.02, "noise_angle_deg": 2.0, "latencies": [1, 3],
     "tau_scale": 2.0, "wind_scale": 2.0, "gust_speed": 0.16, "gust_rate": 0.5,
     "gust_duration": 1.0, "drop_rate": 0.2, "loss_step": 30, "max_steps": None,
+    "reference": True,
 }
 
 
@@ -70,10 +73,11 @@ def conditions(cfg) -> list[tuple[str, dict]]:
 def play(policy, run_cfg, faults: dict, episodes: int, seed: int,
          max_steps: int | None = None) -> dict:
     """Play ``episodes`` games of the run's environment with ``faults`` added, every defender
-    driven by its exported file through ``policy.act(k, own observation)``."""
+    driven by its exported file through ``policy.act(k, own observation)``;
+    ``policy="rule_based"`` plays the scripted defence instead."""
     import torch
     from omegaconf import OmegaConf
-    from perimeter_defense import GameConfig
+    from perimeter_defense import GameConfig, RuleBasedPolicy
 
     from emfac.envs import env_class
 
@@ -82,15 +86,19 @@ def play(policy, run_cfg, faults: dict, episodes: int, seed: int,
     env = env_class()(int(run_cfg.env.n_defenders), n_attackers=run_cfg.env.n_attackers,
                       batch_size=(episodes,), seed=seed, **kwargs)
     n = env.n_defenders
+    scripted = RuleBasedPolicy(env) if policy == "rule_based" else None
     td = env.reset()
     keys = ("success_rate", "collision_rate", "breaches", "episode_reward")
     final = {k: torch.full((episodes,), float("nan")) for k in keys}
     finished = torch.zeros(episodes, dtype=torch.bool)
     with torch.no_grad():
         for _ in range(kwargs["max_steps"] + 1):
-            obs = td.get(("defenders", "observation")).numpy()
-            act = np.stack([policy.act(k, obs[:, k]) for k in range(n)], 1)
-            td.set(("defenders", "action"), torch.from_numpy(act))
+            if scripted is not None:
+                td = scripted(td)
+            else:
+                obs = td.get(("defenders", "observation")).numpy()
+                act = np.stack([policy.act(k, obs[:, k]) for k in range(n)], 1)
+                td.set(("defenders", "action"), torch.from_numpy(act))
             nxt = env.step(td)["next"]
             new = nxt["done"].reshape(episodes) & ~finished
             for k in keys:
@@ -131,19 +139,36 @@ def deployment(cfg, out: Path) -> None:
         for name, faults in conds:
             m = play(policy, run_cfg, faults, episodes, seed=int(run_cfg.eval.seed),
                      max_steps=cfg.max_steps)
-            rows.append({"scale": f"{j.tags['scale']}v{j.tags['scale']}", "seed": j.tags["seed"],
-                         "condition": name, "episodes": episodes, "frames": spec["frames"],
+            rows.append({"policy": algo, "scale": f"{j.tags['scale']}v{j.tags['scale']}",
+                         "seed": j.tags["seed"], "condition": name, "episodes": episodes,
+                         "frames": spec["frames"],
                          "parity_max_abs_diff": spec["parity"]["max_abs_diff"], **m})
+    policies = [algo]
+    if cfg.reference:
+        from emfac.recipes import compose
+
+        policies.append("rule_based")
+        for s in scales:
+            ref_cfg = compose(f"rule_based_{s}v{s}")
+            for name, faults in conds:
+                m = play("rule_based", ref_cfg, faults, episodes, seed=int(ref_cfg.eval.seed),
+                         max_steps=cfg.max_steps)
+                rows.append({"policy": "rule_based", "scale": f"{s}v{s}", "seed": "-",
+                             "condition": name, "episodes": episodes, "frames": 0,
+                             "parity_max_abs_diff": float("nan"), **m})
     write_csv(out / "deployment_runs.csv", rows)
-    table = _aggregate(rows, [c for c, _ in conds], scales)
+    table = _aggregate(rows, [c for c, _ in conds], scales, policies)
     write_csv(out / "deployment.csv", table)
-    _plot(table, [c for c, _ in conds], scales, out / "deployment.png", algo)
-    frames = sorted({r["frames"] for r in rows})
-    cols = ["condition", "scale", "seeds", "success_%", "success_std", "collision_%",
+    _plot(table, [c for c, _ in conds], scales, out / "deployment.png", policies)
+    frames = sorted({r["frames"] for r in rows if r["policy"] == algo})
+    cols = ["policy", "condition", "scale", "seeds", "success_%", "success_std", "collision_%",
             "collision_std", "breaches", "breaches_std"]
     fault_lines = "\n".join(f"- {name}: `{faults}`" for name, faults in conds[1:])
     paper = PAPER_REAL_WORLD
-    parity = max(r["parity_max_abs_diff"] for r in rows)
+    parity = max(r["parity_max_abs_diff"] for r in rows if r["policy"] == algo)
+    yardstick = ("The scripted rule-based defence (no training; it also reads the true breach "
+                 "point) is played on the same games under the same faults as a yardstick."
+                 if cfg.reference else "")
     header = (
         f"`emfac experiment deployment budget={cfg.budget}`: {algo} at "
         f"{', '.join(f'{s}v{s}' for s in scales)}, training seeds {seeds} "
@@ -156,7 +181,7 @@ def deployment(cfg, out: Path) -> None:
 Every policy was exported to ONNX (largest difference to the torch actor over 2000 rollout
 observations per defender: {parity:.1e}) and played through ONNX Runtime, one session per
 defender fed only its own observation. Mean over the episodes, then mean and spread
-(population std) over the seeds.
+(population std) over the seeds. {yardstick}
 
 The paper's real-world 2v2 result for EMFAC (Crazyflies, motion capture): success
 {paper['success']} +- {paper['success_std']} %, collisions {paper['collision']} +-
@@ -174,41 +199,44 @@ attacker): 50 % at 2v2, 80 % at 5v5.
 """)
 
 
-def _aggregate(rows, conds, scales):
+def _aggregate(rows, conds, scales, policies):
     table = []
-    for c in conds:
-        for s in scales:
-            rs = [r for r in rows if r["condition"] == c and r["scale"] == f"{s}v{s}"]
-            if not rs:
-                continue
+    for pol, c, s in [(p, c, s) for p in policies for c in conds for s in scales]:
+        rs = [r for r in rows if r["condition"] == c and r["scale"] == f"{s}v{s}"
+              and r["policy"] == pol]
+        if not rs:
+            continue
 
-            def ms(key, scale=1.0, rs=rs):
-                v = [scale * r[key] for r in rs]
-                return statistics.fmean(v), statistics.pstdev(v) if len(v) > 1 else 0.0
+        def ms(key, scale=1.0, rs=rs):
+            v = [scale * r[key] for r in rs]
+            return statistics.fmean(v), statistics.pstdev(v) if len(v) > 1 else 0.0
 
-            succ, succ_sd = ms("success_rate", 100)
-            coll, coll_sd = ms("collision_rate", 100)
-            br, br_sd = ms("breaches")
-            table.append({"condition": c, "scale": f"{s}v{s}", "seeds": len(rs),
-                          "success_%": succ, "success_std": succ_sd, "collision_%": coll,
-                          "collision_std": coll_sd, "breaches": br, "breaches_std": br_sd})
+        succ, succ_sd = ms("success_rate", 100)
+        coll, coll_sd = ms("collision_rate", 100)
+        br, br_sd = ms("breaches")
+        table.append({"policy": pol, "condition": c, "scale": f"{s}v{s}", "seeds": len(rs),
+                      "success_%": succ, "success_std": succ_sd, "collision_%": coll,
+                      "collision_std": coll_sd, "breaches": br, "breaches_std": br_sd})
     return table
 
 
-def _plot(table, conds, scales, path, algo):
+def _plot(table, conds, scales, path, policies):
     plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 2]})
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4), gridspec_kw={"width_ratios": [3, 2]})
     x = np.arange(len(conds))
-    width = 0.8 / len(scales)
-    colours = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728"]
+    groups = [(p, s) for p in policies for s in scales]
+    width = 0.8 / len(groups)
+    colours = ["#1f77b4", "#aec7e8", "#7f7f7f", "#c7c7c7", "#2ca02c", "#98df8a"]
     for ax, key, label in ((axes[0], "success", "success rate (%)"),
                            (axes[1], "collision", "collision rate (%)")):
-        for i, s in enumerate(scales):
-            rs = {r["condition"]: r for r in table if r["scale"] == f"{s}v{s}"}
+        for i, (pol, s) in enumerate(groups):
+            rs = {r["condition"]: r for r in table
+                  if r["scale"] == f"{s}v{s}" and r["policy"] == pol}
             mean = [rs[c][f"{key}_%"] if c in rs else np.nan for c in conds]
             sd = [rs[c][f"{key}_std"] if c in rs else np.nan for c in conds]
-            ax.bar(x + (i - (len(scales) - 1) / 2) * width, mean, width, yerr=sd, capsize=2,
-                   color=colours[i % len(colours)], label=f"{algo} {s}v{s} (ONNX Runtime)")
+            how = "scripted" if pol == "rule_based" else "ONNX Runtime"
+            ax.bar(x + (i - (len(groups) - 1) / 2) * width, mean, width, yerr=sd, capsize=2,
+                   color=colours[i % len(colours)], label=f"{pol} {s}v{s} ({how})")
         paper = PAPER_REAL_WORLD[key]
         ax.axhline(paper, color="black", linestyle="--", linewidth=1,
                    label=f"paper, real-world 2v2 EMFAC: {paper} %")
