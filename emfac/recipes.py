@@ -1,5 +1,8 @@
 """Recipe loader: ``<algo>_<n>v<n>`` = base.yaml + algorithms/<algo>.yaml + scales/<n>v<n>.yaml.
 
+A scale file may also be a variant of a scale, ``<n>v<n>_<variant>`` (the learning ladder's
+``1v1_velocity``, ``1v1_rate``): it must exist as ``scales/<n>v<n>_<variant>.yaml``.
+
 All files are merged in OmegaConf struct mode, so an algorithm or scale file, or a
 ``key=value`` override, that names a key base.yaml does not declare is an error naming the
 key and the recipe. A scale with no file of its own (``7v7``) is built from the defaults with
@@ -15,7 +18,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-SCALE_RE = re.compile(r"^(\d+)v(\d+)$")
+SCALE_RE = re.compile(r"^(\d+)v(\d+)(?:_([a-z]+))?$")
 DEFAULT_SCALE = "5v5"
 
 
@@ -36,7 +39,7 @@ def algorithms() -> list[str]:
 
 def scales() -> list[str]:
     files = [p.stem for p in (recipes_dir() / "scales").glob("*.yaml")]
-    return sorted(files, key=lambda s: int(s.split("v")[0]))
+    return sorted(files, key=lambda s: (int(s.split("v")[0]), s))
 
 
 def list_recipes() -> list[str]:
@@ -55,6 +58,13 @@ def split_name(name: str) -> tuple[str, str]:
             if not m:
                 raise RecipeError(
                     f"recipe {name!r}: scale {scale!r} is not of the form <n>v<n> (e.g. 5v5)"
+                    " or <n>v<n>_<variant> (e.g. 1v1_velocity)"
+                )
+            if m.group(3) and scale not in scales():
+                variants = [s for s in scales() if "_" in s]
+                raise RecipeError(
+                    f"recipe {name!r}: no scale file {scale!r}; the variants are "
+                    f"{', '.join(variants)}"
                 )
             a, b = int(m.group(1)), int(m.group(2))
             if a != b or a < 1:

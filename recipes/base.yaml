@@ -1,4 +1,6 @@
-# Defaults every recipe starts from (the paper's hyperparameter table where it has one).
+# Defaults every recipe starts from: the paper's hyperparameter table, except where a measured
+# setting learns better (each marked "paper:", with the paper's value one override away;
+# docs/learning.md has the measurements).
 # A recipe is base.yaml <- algorithms/<algo>.yaml <- scales/<n>v<n>.yaml <- key=value overrides,
 # merged in OmegaConf struct mode: a key that is not declared here is an error.
 recipe: ???            # filled by the loader: <algo>_<n>v<n>
@@ -22,14 +24,15 @@ algo:
   hidden: [128, 128]
   activation: relu
   # network options (docs/learning.md); the paper: one network per agent, type as type/15
-  share_params: false  # true: one actor and one critic for all defenders (+ one-hot agent id)
-  type_input: scalar   # scalar: type/15 only (the paper's observation) | onehot: + its one-hot
+  share_params: true   # one actor and one critic for all defenders (+ one-hot agent id for a
+                       # global critic); paper: false (one network per defender)
+  type_input: onehot   # onehot: type/15 and its one-hot; paper: scalar (type/15 only)
   input_norm: false    # LayerNorm on the network input (HARL's feature normalisation)
   init: default        # default (nn.Linear) | orthogonal (HARL: hidden gain sqrt 2, zero bias)
   actor_out_gain: 0.01 # the actor's output-layer gain under init=orthogonal (HARL)
-  exploration_noise: 0.1
-  policy_noise: 0.2
-  noise_clip: 0.5
+  exploration_noise: 0.05  # paper: 0.1 (18 degrees of heading error for the velocity types)
+  policy_noise: 0.1        # paper: 0.2
+  noise_clip: 0.25         # paper: 0.5 (HARL's default)
   num_qvalue_nets: 2
   vmap_critics: true   # TD3: vmap over the twin critics (false: TorchRL's plain loop)
   policy_delay: 2      # TD3 delayed policy (and target) updates
@@ -61,12 +64,13 @@ trainer:
   total_frames: 200000
   frames_per_batch: 1024     # frames collected between two rounds of updates
   updates_per_batch: 64      # gradient updates per collected batch (1 per 16 frames)
-  init_random_frames: 2560   # uniform random actions first
-  learning_starts: 2560      # no update before the buffer holds this many frames
+  init_random_frames: 20480  # uniform random actions first; paper (HARL): 10000 steps x agents
+  learning_starts: 20480     # no update before the buffer holds this many frames (about two
+                             # games per environment: captures and ends are in the buffer)
   batch_size: 256
   buffer_size: 100000
   gamma: 0.99
-  tau: 0.005
+  tau: 0.05                  # paper: 0.005 (a 400-update lag at policy_delay 2)
   actor_lr: 0.0005
   critic_lr: 0.001
   max_grad_norm: null

@@ -8,3 +8,4 @@ algo:
   loss: ddpg_team        # one centralised critic (HARL); `ddpg`: per-agent critics as maddpg
   policy_delay: 1
   actor_update: sequential
+  share_params: false    # the heterogeneous-agent update needs one actor per agent (HARL)

@@ -1,0 +1,33 @@
+"""The learning ladder's lowest rung as a test: one rate-type defender, no wind. The zero
+action flies straight on, so the untrained actor almost never intercepts; a learner must
+find, from reward alone, a turn command that grows with the target's relative angle."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+from test_trainer_common import game  # noqa: F401
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.ladder import frames_for  # noqa: E402
+
+from emfac.evaluate import evaluate  # noqa: E402
+from emfac.recipes import compose  # noqa: E402
+from emfac.trainer import Trainer, start_run  # noqa: E402
+
+FAST = ["trainer.num_threads=1", "trainer.progress=false", "env.num_envs=32",
+        "trainer.frames_per_batch=512", "trainer.updates_per_batch=32",
+        "trainer.learning_starts=8192", "trainer.init_random_frames=8192",
+        "eval.episodes=32", "eval.num_envs=32", "eval.every_frames=1000000",
+        "checkpoint.every_frames=1000000", "checkpoint.save_buffer=false"]
+
+
+def test_itd3_learns_the_rate_rung():
+    torch.manual_seed(0)
+    cfg = compose("itd3_1v1_rate", FAST)
+    untrained = evaluate(Trainer(cfg).actor, cfg)["success_rate"]
+    cfg.trainer.total_frames = frames_for(cfg, 2000)
+    summary = start_run(cfg).train()
+    assert summary["updates"] >= 2000
+    assert summary["success_rate"] >= untrained + 0.2, (summary["success_rate"], untrained)
