@@ -90,7 +90,11 @@ def cmd_train(args) -> int:
         print(f"interrupted at {e.frames} frames; resume with: emfac train --resume "
               f"{e.run_dir}", file=sys.stderr)
         return 130
-    except KeyboardInterrupt:
+    except BaseException:
+        # a second signal aborts mid-update; inside torch code the KeyboardInterrupt can
+        # surface as another exception, so the count of signals decides
+        if trainer.signals_received < 2:
+            raise
         print(f"aborted at {trainer.frames} frames, without a checkpoint; resume from the "
               f"last one with: emfac train --resume {trainer.run_dir}", file=sys.stderr)
         return 130

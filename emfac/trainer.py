@@ -163,6 +163,7 @@ class Trainer:
         # set by a signal handler (stop_on_signals): checked between updates, so the update
         # in progress finishes, a checkpoint is written and train() raises Interrupted
         self.stop_requested = False
+        self.signals_received = 0
         # last.pt is moved to prev.pt on the next save only if it is known to be good
         self._last_is_good = False
         self._loaded = None  # (state, path) read by resume_run, used by load_checkpoint
@@ -621,6 +622,7 @@ def stop_on_signals(trainer: Trainer):
         return
 
     def handler(signum, frame):
+        trainer.signals_received += 1
         if trainer.stop_requested:
             raise KeyboardInterrupt
         trainer.stop_requested = True

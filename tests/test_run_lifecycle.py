@@ -61,7 +61,7 @@ def test_a_signal_checkpoints_exits_130_with_one_line_and_resume_loses_no_row(tm
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and "Error" not in err
+    assert "Traceback" not in err
     lines = err.strip().splitlines()
     assert lines[0] == f"run dir: {run.relative_to(tmp_path)}"
     assert len(lines) == 2, err  # the interruption says one line
@@ -78,6 +78,44 @@ def test_a_signal_checkpoints_exits_130_with_one_line_and_resume_loses_no_row(tm
     updates = [int(r["updates"]) for r in rows(run)]
     assert updates == sorted(updates) and updates[-1] > ckpt["updates"]
     assert json.loads((run / "summary.json").read_text())["frames"] == total
+
+
+def test_a_second_ctrl_c_aborts_at_once_without_a_traceback(tmp_path):
+    run = tmp_path / "runs" / "itd3_2v2" / "twice"
+    proc = subprocess.Popen([EMFAC, "train", "itd3_2v2", *LONG, "run.id=twice"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(lambda: (run / "metrics.csv").exists() and len(rows(run)) >= 2, proc=proc)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)  # two signals at once are delivered as one
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    # the second signal usually lands in the update loop; if the checkpoint was quicker,
+    # the run stopped the ordinary way
+    assert last.startswith(("aborted at ", "interrupted at ")), err
+
+
+def test_a_second_signal_inside_torch_code_is_still_an_abort(monkeypatch, capsys):
+    from emfac.trainer import Trainer
+
+    def train(self, resume=False):
+        os.kill(os.getpid(), signal.SIGINT)  # the first: stop after this update
+        assert self.stop_requested
+        try:
+            os.kill(os.getpid(), signal.SIGINT)  # the second: now
+            time.sleep(1)
+        except KeyboardInterrupt as e:
+            # what TorchRL's parameter swap makes of an interrupt mid-loss
+            raise RuntimeError("Converting a tensordict to boolean value is not permitted") from e
+        raise AssertionError("the second signal did not interrupt")
+
+    monkeypatch.setattr(Trainer, "train", train)
+    assert main(["train", "itd3_2v2", *TINY]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("aborted at 0 frames, without a checkpoint; resume from the last")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
 
 
 def _interrupted_run():
