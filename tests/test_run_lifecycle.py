@@ -26,7 +26,8 @@ EMFAC = str(Path(sys.executable).parent / "emfac")
 # a run that would take minutes: it is still training when the signal comes
 LONG = [
     "trainer.total_frames=200000", "trainer.frames_per_batch=256", "env.num_envs=8",
-    "trainer.updates_per_batch=4", "trainer.init_random_frames=256",
+    # 384: not a multiple of frames_per_batch, the case torchrl warns about
+    "trainer.updates_per_batch=4", "trainer.init_random_frames=384",
     "trainer.learning_starts=256", "trainer.batch_size=32", "algo.hidden=[16,16]",
     "eval.episodes=4", "eval.num_envs=4", "eval.every_frames=1024", "logger.every_frames=512",
     "checkpoint.every_frames=1000000", "trainer.buffer_size=20000", "env.kwargs.max_steps=40",
@@ -59,9 +60,10 @@ def test_a_signal_checkpoints_exits_130_with_one_line_and_resume_loses_no_row(tm
     _wait_for(lambda: (run / "metrics.csv").exists() and len(rows(run)) >= 3, proc=proc)
     assert not (run / "checkpoints" / "last.pt").exists()  # only the signal writes one
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
+    out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
+    assert out == ""  # nor torchrl's INFO lines, which it prints to stdout
     lines = err.strip().splitlines()
     assert lines[0] == f"run dir: {run.relative_to(tmp_path)}"
     assert len(lines) == 2, err  # the interruption says one line
