@@ -326,3 +326,46 @@ def test_clean_removes_the_run_folders_and_keeps_the_results(tmp_path, capsys):
     assert main(["clean", "--jobs", str(store), "--all"]) == 0
     assert not store.exists()
     assert main(["clean", "--jobs", str(store)]) == 2
+
+
+def test_the_eta_is_measured_from_the_first_update_not_the_warm_up(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from emfac import trainer as tr
+
+    clock = [0.0]
+    monkeypatch.setattr(tr.time, "perf_counter", lambda: clock[0])
+    run = SimpleNamespace(frames=0, wall_time=0.0, cfg=compose("itd3_2v2", TINY))
+    bar = tr._Progress(run, total=10_000)
+
+    def batch(frames, at, learning):
+        run.frames, clock[0] = run.frames + frames, at
+        bar.advance(frames, learning)
+
+    batch(2000, 1.0, learning=False)  # random actions, no updates: 2000 frames/s
+    assert bar.fields["eta"] == "warming up"
+    batch(1000, 2.0, learning=True)  # the first batch with updates starts the clock
+    batch(1000, 12.0, learning=True)  # 100 frames/s since then
+    assert bar.fields["eta"].startswith("1 min 00 s left, ends ")  # 6000 frames to go
+    ev = {"success_rate": 0.25, "collision_rate": 0.01, "test_reward": 3.0}
+    ref = {"success_rate": 0.5, "collision_rate": 0.02, "test_reward": 20.0}
+    bar.evaluated(ev, ref)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "eval at 4000 frames (0 s): success 0.250, collisions 0.0100, reward 3.00; " \
+           "rule-based defence 0.500, 0.0200, 20.00" in err
+    assert bar.fields["eval"] == "0.25 (rule-based 0.50)"
+
+
+def test_the_end_of_a_run_is_a_short_summary_beside_the_rule_based_defence(capsys):
+    assert main(["train", "itd3_2v2", *TINY]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    run = next(Path("runs/itd3_2v2").iterdir())
+    summary = json.loads((run / "summary.json").read_text())
+    assert len(out) == 6
+    assert out[0].startswith(f"itd3_2v2 (seed 0): 128 frames, {summary['updates']} updates")
+    assert out[1].startswith(f"  evaluation, 4 games: success {summary['success_rate']:.3f}")
+    assert out[2].startswith("  rule-based defence, same games: success ")
+    assert out[3] == f"  files:    {run}/ (summary.json, metrics.csv, config.yaml, checkpoints/)"
+    assert out[4] == f"  evaluate: emfac eval {run} eval.episodes=100"
+    assert out[5] == f"  go on:    emfac train --resume {run} trainer.total_frames=256"
