@@ -681,6 +681,9 @@ def resume_run(run_dir: Path, overrides=()) -> Trainer:
         raise RecipeError(
             f"{run_dir} has already trained {frames} frames: trainer.total_frames="
             f"{cfg.trainer.total_frames} would train none (give more than {frames} to go on)")
+    if int(cfg.trainer.total_frames) == frames:
+        print(f"emfac: note: {run_dir} has trained its {frames} frames (trainer.total_frames); "
+              f"nothing to train, evaluating it again", file=sys.stderr)
     trainer = Trainer(cfg, run_dir)
     trainer._loaded = loaded
     if overrides:

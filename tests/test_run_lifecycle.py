@@ -208,6 +208,8 @@ def test_resuming_to_fewer_frames_than_trained_is_refused(capsys):
     err = capsys.readouterr().err
     assert "has already trained 128 frames" in err and err.startswith("emfac: error:")
     assert (run / "config.yaml").read_text() == config
+    assert main(["train", "--resume", str(run), "--json"]) == 0  # a finished run: says so
+    assert "nothing to train, evaluating it again" in capsys.readouterr().err
 
 
 def test_summary_skips_runs_without_a_summary(capsys):
