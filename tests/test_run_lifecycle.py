@@ -234,6 +234,7 @@ def _python_seconds(code: str) -> float:
     ["train", "itd3_5vv5"],
     ["train", "nosuch_5v5"],
     ["experiment", "nosuch"],
+    ["experiment", "main_results", "budgte=smoke"],
     ["experiment", "--list"],
 ])
 def test_a_typo_is_reported_before_torch_is_imported(argv, tmp_path):
@@ -257,11 +258,13 @@ def test_a_typo_is_reported_before_torch_is_imported(argv, tmp_path):
 
 
 def test_experiment_list_matches_the_registry():
-    from emfac.experiments import EXPERIMENTS, _load_all, list_experiments
+    from emfac.experiments import EXPERIMENTS, _load_all, _scan, list_experiments
 
     _load_all()
     assert list_experiments() == sorted(
         (n, (f.__doc__ or "").strip().splitlines()[0]) for n, f in EXPERIMENTS.items())
+    for name, _, keys in _scan():  # the keys read from the source, where they are literal
+        assert keys is None or keys == list(EXPERIMENTS[name].defaults)
 
 
 SLOW_EXPERIMENT = """

@@ -51,9 +51,16 @@ def experiment(name: str, defaults: dict | None = None) -> Callable:
 
 
 def make_config(name: str, overrides: Sequence[str] = ()):
-    known = {**dict(list_experiments()), **EXPERIMENTS}  # and any registered elsewhere
+    listed = {n: keys for n, _, keys in _scan()}
+    known = {**listed, **EXPERIMENTS}  # and any registered elsewhere
     if name not in known:  # said before the experiments (and torch) are imported
         raise ExperimentError(f"unknown experiment {name!r}; known: {', '.join(sorted(known))}")
+    keys = listed.get(name)
+    for item in overrides:  # a misspelt key, too, is said before the imports where it can be
+        key = item.split("=", 1)[0].split(".")[0]
+        if "=" in item and keys is not None and key not in keys:
+            raise ExperimentError(
+                f"experiment {name!r} has no key {key!r}; known: {', '.join(keys)}")
     _load_all()
     cfg = OmegaConf.create(EXPERIMENTS[name].defaults)
     OmegaConf.set_struct(cfg, True)
@@ -104,6 +111,11 @@ def list_experiments() -> list[tuple[str, str]]:
     Importing them would import torch, torchrl and matplotlib: tens of seconds on a loaded
     machine just to print names.
     """
+    return sorted((name, doc) for name, doc, _ in _scan())
+
+
+def _scan() -> list[tuple[str, str, list[str] | None]]:
+    """(name, first docstring line, config keys or None where not literal) per experiment."""
     found = []
     for module in MODULES:
         tree = ast.parse((Path(__file__).parent / f"{module}.py").read_text())
@@ -114,5 +126,16 @@ def list_experiments() -> list[tuple[str, str]]:
                 if (isinstance(deco, ast.Call) and getattr(deco.func, "id", None) == "experiment"
                         and deco.args and isinstance(deco.args[0], ast.Constant)):
                     doc = (ast.get_docstring(node) or "").strip().splitlines()
-                    found.append((deco.args[0].value, doc[0] if doc else ""))
-    return sorted(found)
+                    found.append((deco.args[0].value, doc[0] if doc else "",
+                                  _literal_keys(deco)))
+    return found
+
+
+def _literal_keys(deco: ast.Call) -> list[str] | None:
+    defaults = deco.args[1] if len(deco.args) > 1 else next(
+        (k.value for k in deco.keywords if k.arg == "defaults"), None)
+    if defaults is None:
+        return list(COMMON)
+    if isinstance(defaults, ast.Dict) and all(isinstance(k, ast.Constant) for k in defaults.keys):
+        return list(dict.fromkeys([*COMMON, *(k.value for k in defaults.keys)]))
+    return None
