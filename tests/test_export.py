@@ -32,10 +32,15 @@ def _train(recipe, root, extra=()):
     return trainer.run_dir
 
 
+def _per_agent():
+    """Overrides for one network per defender (the paper's), whatever the default is."""
+    return ["algo.share_params=false"] if "share_params" in compose("itd3_2v2").algo else []
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    return {algo: _train(f"{algo}_2v2", root) for algo in ("itd3", "emfac")}
+    return {algo: _train(f"{algo}_2v2", root, _per_agent()) for algo in ("itd3", "emfac")}
 
 
 def _reference_actor(run_dir):
@@ -123,7 +128,9 @@ def test_shared_actor_exports_as_one_file(tmp_path):
     cfg = compose("itd3_2v2")
     if "share_params" not in cfg.algo:
         pytest.skip("this version has no algo.share_params")
-    run_dir = _train("itd3_2v2", tmp_path / "runs", ["algo.share_params=true"])
+    # with the type's one-hot: the file computes it from the observation's feature 8
+    run_dir = _train("itd3_2v2", tmp_path / "runs",
+                     ["algo.share_params=true", "algo.type_input=onehot"])
     spec = export_run(run_dir, "onnx", tmp_path / "out", check=0)
     assert [f["file"] for f in spec["files"]] == ["defenders.onnx"] and spec["one_file"]
     _, actor = _reference_actor(run_dir)
@@ -132,6 +139,7 @@ def test_shared_actor_exports_as_one_file(tmp_path):
     run = _runner(tmp_path / "out" / "defenders.onnx", "onnx")
     for k in range(2):
         assert np.abs(run(obs[:, k].numpy()) - ref[:, k]).max() <= 1e-5
+    assert "one-hot" in spec["normalisation"]
 
 
 def test_cli_export_and_replay(runs, tmp_path):
