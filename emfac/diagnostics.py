@@ -94,9 +94,11 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
     for name, types in PARADIGMS.items():
         m = live & (ty >= types.start) & (ty < types.stop)
         if m.any():
-            x = a[m]
-            out[f"{name}_abs_action"] = x.abs().mean().item()
-            out[f"{name}_saturated"] = (x.abs() > 0.99).float().mean().item()
+            x = a[m]  # (k, 2): (yaw, pitch) commands
+            out[f"{name}_mean_action"] = [round(v, 3) for v in x.mean(0).tolist()]
+            out[f"{name}_abs_action"] = [round(v, 3) for v in x.abs().mean(0).tolist()]
+            out[f"{name}_saturated"] = [round(v, 3) for v in (x.abs() > 0.99).float().mean(0)
+                                        .tolist()]
     return out
 
 

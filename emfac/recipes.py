@@ -33,6 +33,15 @@ def recipes_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "recipes"
 
 
+def base_defaults(section: str) -> dict:
+    """One section of ``base.yaml`` (``"algo.emfac"``) as a plain dict: the one place the
+    defaults live, for code that builds a module without a recipe."""
+    cfg = OmegaConf.select(OmegaConf.load(recipes_dir() / "base.yaml"), section)
+    if cfg is None:
+        raise KeyError(f"base.yaml has no section {section!r}")
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
 def algorithms() -> list[str]:
     return sorted(p.stem for p in (recipes_dir() / "algorithms").glob("*.yaml"))
 

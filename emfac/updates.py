@@ -155,6 +155,7 @@ class SequentialActorUpdate:
         trainer.actor_opt = SlicewiseAdam(trainer.loss.actor_params, self.n,
                                           lr=float(trainer.cfg.trainer.actor_lr))
         self.opt = trainer.actor_opt
+        self.penalty = float(trainer.cfg.algo.action_penalty)  # as emfac.losses.action_penalty
         self.last_order: list[int] = []
 
     def order(self) -> list[int]:
@@ -249,7 +250,7 @@ class SequentialActorUpdate:
                 a_k = self.agent_action(obs, k)  # grad through agent k's slice only
                 mixed = joint.clone()
                 mixed[..., k, :] = a_k
-                loss = -q(mixed, k).mean()
+                loss = -q(mixed, k).mean() + self.penalty * a_k.pow(2).mean()
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 t.clip(t.loss.actor_params)

@@ -36,23 +36,24 @@ algo:
   num_qvalue_nets: 2
   vmap_critics: true   # TD3: vmap over the twin critics (false: TorchRL's plain loop)
   policy_delay: 2      # TD3 delayed policy (and target) updates
+  action_penalty: 0.0  # actor loss + this * mean(a^2) (HER's action_l2); paper: 0
   loss_function: l2
   dodge: true          # rule_based only
   emfac:               # EMFAC and its ablations (docs/emfac.md)
-    high_action_dim: 4
-    attention_rate: 0.3
-    min_keep: 1
-    neighbour_radius: null
-    divide_by_count: false
-    detach_mean_action: true
-    type_encoding: onehot
-    encoder_hidden: [128, 128]
-    decoder_hidden: [128, 128]
-    attention_hidden: [32]
-    decoder_own_action: false
-    lr: 0.001
-    freeze_after: 5000
-    every: 1
+    high_action_dim: 4             # the paper: 4
+    attention_rate: 0.3            # k, the paper: 0.3; count = floor(k (n-1)), see min_keep
+    min_keep: 1                    # keep at least this many neighbours when k > 0
+    neighbour_radius: null         # null: all other live defenders; float: distance <= radius
+    divide_by_count: false         # true: ma_i = (1/N_i) sum_j w'_ij a_hat_j (paper, literal)
+    detach_mean_action: true       # ma_i gives no gradient to the neighbours' actors
+    type_encoding: onehot          # onehot | embedding
+    encoder_hidden: [128, 128]     # E_a
+    decoder_hidden: [128, 128]     # D_s and D_R
+    attention_hidden: [32]         # f_att's scorer: runs on n (n-1) pairs per sample
+    decoder_own_action: false      # D_s also sees the own high-level action (not in the paper)
+    lr: 0.001                      # the representation optimiser (Adam)
+    freeze_after: 5000             # representation updates before E_a, f_att freeze; null: never
+    every: 1                       # one representation update every `every` RL updates
     huber_delta: 1.0
     cache_frozen_attention: true  # once frozen, the replay stores f_att's top-k per frame
   mean_field:          # mtmfac, emfac_wo_emf (docs/algorithms.md)
@@ -79,8 +80,8 @@ trainer:
   progress: true
 
 eval:
-  episodes: 32
-  num_envs: 32
+  episodes: 64               # 64 games x n attackers: success to about +-0.03
+  num_envs: 64
   seed: 1000003              # the same for every recipe and training seed
   every_frames: 20000
   max_steps: 2000

@@ -276,11 +276,16 @@ def test_recipe_resolves_at_every_scale(algo, n):
     cfg = compose(f"{algo}_{n}v{n}")
     assert cfg.algo.name == algo and cfg.env.n_defenders == n
     assert f"{algo}_{n}v{n}" in list_recipes()
-    assert list(cfg.algo.hidden) == [128, 128] and cfg.algo.exploration_noise == 0.1
+    # identical hyperparameters for every algorithm (the paper's comparison)
+    ref = compose(f"itd3_{n}v{n}")
+    for key in ("hidden", "exploration_noise", "policy_noise", "noise_clip", "type_input"):
+        assert cfg.algo[key] == ref.algo[key], key
+    assert cfg.trainer == ref.trainer
     if algo in ("haddpg", "hatd3"):
         assert cfg.algo.actor_update == "sequential" and cfg.algo.critic_input == "global"
+        assert not cfg.algo.share_params  # one actor per agent: the heterogeneous-agent update
     if algo == "hatd3":
-        assert (cfg.algo.policy_delay, cfg.algo.policy_noise, cfg.algo.noise_clip) == (2, 0.2, 0.5)
+        assert cfg.algo.policy_delay == 2
 
 
 # -- every recipe end to end ------------------------------------------------------------------

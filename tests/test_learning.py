@@ -41,7 +41,7 @@ def test_maddpg_actor_follows_its_own_critic_only(recipe):
     """MADDPG: actor i climbs dQ_i/da_i. Perturbing the other agents' critics leaves actor i's
     gradient unchanged; perturbing its own critic changes it."""
     torch.manual_seed(0)
-    trainer = _trainer(recipe)
+    trainer = _trainer(recipe, ["algo.share_params=false"])  # one critic per agent to perturb
     td = _batch(trainer)
     g0 = _actor_grads(trainer, td)
     module = trainer.loss.module
@@ -121,3 +121,15 @@ def test_sequential_update_refuses_shared_actors():
 
     with pytest.raises(RecipeError, match="share_params"):
         _trainer("hatd3_2v2", ["algo.share_params=true"])
+
+
+@pytest.mark.parametrize("recipe", ["itd3_2v2", "maddpg_2v2"])
+def test_action_penalty_adds_the_mean_squared_action(recipe):
+    torch.manual_seed(0)
+    plain = _trainer(recipe)
+    penal = _trainer(recipe, ["algo.action_penalty=0.5"])
+    penal.loss.module.load_state_dict(plain.loss.module.state_dict())
+    td = _batch(plain)
+    a = plain.actor(td.clone()).get(ACTION)
+    expected = plain.loss.actor_loss(td.clone()) + 0.5 * a.pow(2).mean()
+    torch.testing.assert_close(penal.loss.actor_loss(td.clone()), expected)

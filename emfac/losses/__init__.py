@@ -66,15 +66,32 @@ def _params(module, name):
     return list(getattr(module, name).values(True, True))
 
 
+def action_penalty(loss, td, coef: float) -> torch.Tensor:
+    """``coef * mean(a^2)`` of the current actor's actions on ``td`` (Andrychowicz et al.,
+    2017, HER's ``action_l2``): keeps the tanh actor off its saturation, where its gradient
+    vanishes and the policy can no longer move back."""
+    actor = loss.actor_network
+    with loss.actor_network_params.to_module(actor, preserve_module_state=False):
+        out = actor(td.select(*actor.in_keys, strict=False))
+    return coef * out.get(actor.out_keys[0]).pow(2).mean()
+
+
 def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg) -> OffPolicyLoss:
     """Give a TorchRL loss the group's keys and a TD(0) estimator, and wrap it for the trainer:
-    ``value_loss`` / ``actor_loss`` are the loss's own methods (returning ``(loss, info)``)."""
+    ``value_loss`` / ``actor_loss`` are the loss's own methods (returning ``(loss, info)``);
+    ``algo.action_penalty`` > 0 adds :func:`action_penalty` to the actor loss."""
     loss.set_keys(**keys)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
+    coef = float(cfg.algo.action_penalty)
+
+    def actor_step_loss(td):
+        out = actor_loss(td)[0]
+        return out + action_penalty(loss, td, coef) if coef > 0 else out
+
     return OffPolicyLoss(
         module=loss,
         value_loss=lambda td: value_loss(td)[0],
-        actor_loss=lambda td: actor_loss(td)[0],
+        actor_loss=actor_step_loss,
         actor_params=_params(loss, "actor_network_params"),
         critic_params=_params(loss, critic_params),
         policy_delay=cfg.algo.policy_delay,
@@ -185,6 +202,7 @@ def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
     return offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", keys, cfg)
 
 
-__all__ = ["GROUP_KEYS", "OffPolicyLoss", "ddpg_loss", "offpolicy", "td3_loss"]
+__all__ = ["GROUP_KEYS", "OffPolicyLoss", "action_penalty", "ddpg_loss", "offpolicy",
+           "td3_loss"]
 
 import emfac.losses.representation  # noqa: F401  (registers the EMFAC aux loss)

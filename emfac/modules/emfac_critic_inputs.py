@@ -53,27 +53,13 @@ from emfac.modules.high_level_action import (
     others_index,
     types_from_obs,
 )
+from emfac.recipes import base_defaults
 from emfac.registry import CRITIC_INPUTS
 
 # algo.emfac.* keys and their defaults (the paper's table where it has a value)
-DEFAULTS = {
-    "high_action_dim": 4,          # the paper: 4
-    "attention_rate": 0.3,         # k, the paper: 0.3; count = floor(k (n-1)), see min_keep
-    "min_keep": 1,                 # keep at least this many neighbours when k > 0
-    "neighbour_radius": None,      # None: all other live defenders; float: distance <= radius
-    "divide_by_count": False,      # True: ma_i = (1/N_i) sum_j w'_ij a_hat_j (paper, literal)
-    "detach_mean_action": True,    # ma_i gives no gradient to the neighbours' actors
-    "type_encoding": "onehot",     # onehot | embedding
-    "encoder_hidden": [128, 128],  # E_a
-    "decoder_hidden": [128, 128],  # D_s and D_R
-    "attention_hidden": [32],      # f_att's scorer: runs on n (n-1) pairs per sample, keep it small
-    "decoder_own_action": False,   # D_s also sees the own high-level action (not in the paper)
-    "lr": 1e-3,                    # the representation optimiser (Adam)
-    "freeze_after": 5000,          # representation updates before E_a, f_att are frozen; None: never
-    "every": 1,                    # one representation update every `every` RL updates
-    "huber_delta": 1.0,
-    "cache_frozen_attention": True,  # once frozen, the replay stores f_att's top-k per frame
-}
+# algo.emfac.* of recipes/base.yaml (the paper's values where it gives them, each commented
+# there); read from that file so the defaults live in one place
+DEFAULTS = base_defaults("algo.emfac")
 
 
 def emfac_config(cfg) -> dict:

@@ -30,14 +30,11 @@ from omegaconf import OmegaConf
 from emfac.modules.attention import _SharedRef
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import N_TYPES, Neighbourhood, gather_others, types_from_obs
+from emfac.recipes import base_defaults
 from emfac.registry import AUX_LOSSES, CRITIC_INPUTS
 
-# algo.mean_field.* (not in base.yaml yet: these code defaults apply until the lead adds it)
-DEFAULTS = {
-    "n_types": N_TYPES,            # the 16 dynamics types
-    "detach_mean_action": True,    # no gradient from Q_i to the other agents' actors
-    "neighbour_radius": None,      # None: every other live defender; float: observed distance <= r
-}
+# algo.mean_field.* of recipes/base.yaml, read from there (one place for the defaults)
+DEFAULTS = base_defaults("algo.mean_field")
 
 
 def mean_field_config(cfg) -> dict:

@@ -71,12 +71,12 @@ class TypeOneHot(nn.Module):
     def __init__(self, index: int, n_types: int = 16):
         super().__init__()
         self.index, self.n_types = int(index), int(n_types)
-        self.register_buffer("levels", torch.arange(n_types, dtype=torch.float32),
-                             persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # no buffer: the loss's parameter lists (and the per-agent optimiser) hold tensors only
+        levels = torch.arange(self.n_types, dtype=x.dtype, device=x.device)
         t = x[..., self.index:self.index + 1] * (self.n_types - 1)
-        return torch.cat([x, ((t - self.levels).abs() < 0.5).to(x.dtype)], -1)
+        return torch.cat([x, ((t - levels).abs() < 0.5).to(x.dtype)], -1)
 
 
 class PerAgentMLP(nn.Module):
