@@ -83,20 +83,19 @@ def cmd_train(args) -> int:
     trainer = resume_run(Path(args.resume), overrides) if args.resume else start_run(cfg)
     if not args.resume:
         print(f"run dir: {trainer.run_dir}", file=sys.stderr)
+    def abort():
+        print(f"aborted at {trainer.frames} frames, without a checkpoint; resume from the "
+              f"last one with: emfac train --resume {trainer.run_dir}", file=sys.stderr)
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(130)
+
     try:
-        with stop_on_signals(trainer):
+        with stop_on_signals(trainer, abort=abort, ignore_after_stop=True):
             summary = trainer.train(resume=bool(args.resume))
     except Interrupted as e:
         print(f"interrupted at {e.frames} frames; resume with: emfac train --resume "
               f"{e.run_dir}", file=sys.stderr)
-        return 130
-    except BaseException:
-        # a second signal aborts mid-update; inside torch code the KeyboardInterrupt can
-        # surface as another exception, so the count of signals decides
-        if trainer.signals_received < 2:
-            raise
-        print(f"aborted at {trainer.frames} frames, without a checkpoint; resume from the "
-              f"last one with: emfac train --resume {trainer.run_dir}", file=sys.stderr)
         return 130
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -175,6 +174,9 @@ def _quiet_third_party() -> None:
     os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("RL_WARNINGS", "False")
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # if torchrl is already imported
+    # passed on to multiprocessing's resource tracker when it starts: after the os._exit of a
+    # second Ctrl-C it frees the replay buffer's semaphores, and says so in a warning
+    sys.warnoptions.append("ignore::UserWarning:multiprocessing.resource_tracker")
 
 
 def main(argv=None) -> int:

@@ -614,9 +614,18 @@ def summary_text(summary: dict, reference: dict | None = None) -> str:
 
 
 @contextmanager
-def stop_on_signals(trainer: Trainer):
+def stop_on_signals(trainer: Trainer, abort=None, ignore_after_stop: bool = False):
     """SIGINT/SIGTERM ask ``trainer`` to stop after the update in progress; a second one
-    aborts at once (KeyboardInterrupt). Outside the main thread this does nothing."""
+    calls ``abort()`` (default: raise KeyboardInterrupt). Outside the main thread this does
+    nothing. ``ignore_after_stop``: once stopped, leave both signals ignored instead of
+    restoring the previous handlers (a process about to exit: Python's default handler
+    would raise KeyboardInterrupt in whatever finalizer runs at exit, with a traceback).
+
+    An exception raised from a signal handler lands wherever Python happens to be, and in a
+    finalizer it is printed and swallowed; a command line tool should pass an ``abort`` that
+    ends the process (``os._exit``): every file of a run is replaced atomically or flushed
+    row by row, so nothing is left half-written.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -624,6 +633,8 @@ def stop_on_signals(trainer: Trainer):
     def handler(signum, frame):
         trainer.signals_received += 1
         if trainer.stop_requested:
+            if abort is not None:
+                abort()
             raise KeyboardInterrupt
         trainer.stop_requested = True
 
@@ -632,7 +643,8 @@ def stop_on_signals(trainer: Trainer):
         yield
     finally:
         for sig, h in old.items():
-            signal.signal(sig, h)
+            stopped = ignore_after_stop and trainer.stop_requested
+            signal.signal(sig, signal.SIG_IGN if stopped else h)
 
 
 def _fmt(v):

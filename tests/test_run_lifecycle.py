@@ -99,25 +99,35 @@ def test_a_second_ctrl_c_aborts_at_once_without_a_traceback(tmp_path):
     assert last.startswith(("aborted at ", "interrupted at ")), err
 
 
-def test_a_second_signal_inside_torch_code_is_still_an_abort(monkeypatch, capsys):
+def test_a_second_signal_ends_the_process_at_once(monkeypatch, capsys):
     from emfac.trainer import Trainer
+
+    class Exited(BaseException):
+        pass
+
+    def _exit(code):
+        raise Exited(code)
 
     def train(self, resume=False):
         os.kill(os.getpid(), signal.SIGINT)  # the first: stop after this update
         assert self.stop_requested
-        try:
-            os.kill(os.getpid(), signal.SIGINT)  # the second: now
-            time.sleep(1)
-        except KeyboardInterrupt as e:
-            # what TorchRL's parameter swap makes of an interrupt mid-loss
-            raise RuntimeError("Converting a tensordict to boolean value is not permitted") from e
-        raise AssertionError("the second signal did not interrupt")
+        os.kill(os.getpid(), signal.SIGINT)  # the second: now
+        time.sleep(1)
+        raise AssertionError("the second signal did not end the process")
 
     monkeypatch.setattr(Trainer, "train", train)
-    assert main(["train", "itd3_2v2", *TINY]) == 130
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("aborted at 0 frames, without a checkpoint; resume from the last")
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    monkeypatch.setattr(os, "_exit", _exit)
+    try:
+        with pytest.raises(Exited) as e:
+            main(["train", "itd3_2v2", *TINY])
+        assert e.value.args == (130,)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith("aborted at 0 frames, without a checkpoint; resume from")
+        # a stopped run's process is ending: a third Ctrl-C must not land in a finalizer
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _interrupted_run():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 
@@ -27,6 +28,10 @@ def cmd_experiment(args) -> int:
 
     def on_signal(signum, frame):
         signalled.append(signum)
+        if len(signalled) > 1:  # a second Ctrl-C: at once, whatever was running
+            print("aborted; the finished training runs are kept in the job store",
+                  file=sys.stderr, flush=True)
+            os._exit(130)
         raise KeyboardInterrupt
 
     # SIGTERM as Ctrl-C; a stop inside torch code can surface as another error, so whether
