@@ -53,7 +53,8 @@ def cmd_experiment(args) -> int:
               "same command again to go on", file=sys.stderr)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, old)
-        signal.signal(signal.SIGINT, old_int)
+        # once stopped the process is ending: a further Ctrl-C would only land in a finalizer
+        signal.signal(signal.SIGTERM, signal.SIG_IGN if signalled else old)
+        signal.signal(signal.SIGINT, signal.SIG_IGN if signalled else old_int)
     print(f"wrote {out}/")
     return 0
