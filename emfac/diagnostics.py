@@ -21,7 +21,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 ACTION = ("defenders", "action")
-PARADIGMS = {"missile": range(0, 8), "acceleration": range(8, 12), "velocity": range(12, 16)}
+PARADIGMS = {"missile": range(8), "acceleration": range(8, 12), "velocity": range(12, 16)}
 
 
 def _critic_value(trainer, td) -> torch.Tensor:

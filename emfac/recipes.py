@@ -22,6 +22,15 @@ SCALE_RE = re.compile(r"^(\d+)v(\d+)(?:_([a-z]+))?$")
 DEFAULT_SCALE = "5v5"
 
 
+# The paper's settings where the defaults differ (docs/learning.md has why each differs):
+# ``emfac train <recipe> <these>`` trains with the paper's hyperparameter table and networks.
+PAPER_OVERRIDES = (
+    "algo.share_params=false", "algo.type_input=scalar", "trainer.tau=0.005",
+    "trainer.learning_starts=2560", "trainer.init_random_frames=2560",
+    "algo.exploration_noise=0.1", "algo.policy_noise=0.2", "algo.noise_clip=0.5",
+)
+
+
 class RecipeError(ValueError):
     """Bad recipe name, key or value; the CLI turns it into exit code 2."""
 

@@ -10,11 +10,10 @@ import torch
 from test_trainer_common import game  # noqa: F401
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.ladder import frames_for  # noqa: E402
-
-from emfac.evaluate import evaluate  # noqa: E402
-from emfac.recipes import compose  # noqa: E402
-from emfac.trainer import Trainer, start_run  # noqa: E402
+from benchmarks.ladder import frames_for
+from emfac.evaluate import evaluate
+from emfac.recipes import compose
+from emfac.trainer import Trainer, start_run
 
 FAST = ["trainer.num_threads=1", "trainer.progress=false", "env.num_envs=32",
         "trainer.frames_per_batch=512", "trainer.updates_per_batch=32",

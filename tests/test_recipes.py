@@ -21,13 +21,23 @@ def test_every_recipe_resolves(algo, n):
     assert f"{algo}_{n}v{n}" in list_recipes()
 
 
-def test_paper_hyperparameters_are_the_defaults():
-    cfg = compose("matd3_10v10")
+def test_paper_hyperparameters_are_one_override_away():
+    """The paper's table (buffer, batch, gamma, learning rates, noises, networks) is the
+    defaults plus PAPER_OVERRIDES; the defaults differ from it only in those keys."""
+    from emfac.recipes import PAPER_OVERRIDES
+
+    cfg = compose("matd3_10v10", list(PAPER_OVERRIDES))
     t, a = cfg.trainer, cfg.algo
-    assert (t.buffer_size, t.batch_size, t.gamma, t.critic_lr, t.actor_lr) == (
-        100000, 256, 0.99, 1e-3, 5e-4)
+    assert (t.buffer_size, t.batch_size, t.gamma, t.critic_lr, t.actor_lr, t.tau) == (
+        100000, 256, 0.99, 1e-3, 5e-4, 0.005)
     assert (a.exploration_noise, a.policy_noise, list(a.hidden), a.activation) == (
         0.1, 0.2, [128, 128], "relu")
+    assert (a.share_params, a.type_input) == (False, "scalar")
+    default = compose("matd3_10v10")
+    changed = {o.split("=")[0] for o in PAPER_OVERRIDES}
+    for key in changed:
+        section, name = key.split(".")
+        assert default[section][name] != cfg[section][name], key
 
 
 def test_overrides_apply():

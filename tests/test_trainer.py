@@ -86,8 +86,8 @@ def test_resume_via_cli(capsys):
     assert main(["train", "--resume", "no/such/run"]) == 2
 
 
-def _trainer(algo, n=2):
-    return Trainer(compose(f"{algo}_{n}v{n}", TINY))
+def _trainer(algo, n=2, extra=()):
+    return Trainer(compose(f"{algo}_{n}v{n}", TINY + list(extra)))
 
 
 def _fill(trainer, steps=16):
@@ -98,7 +98,7 @@ def _fill(trainer, steps=16):
 
 @pytest.mark.parametrize("algo", ["itd3", "maddpg"])
 def test_parameters_are_per_agent(algo):
-    tr = _trainer(algo, 3)
+    tr = _trainer(algo, 3, ["algo.share_params=false"])  # the paper's one network per agent
     _fill(tr)
     for _ in range(4):
         tr.update()
