@@ -327,3 +327,31 @@ def test_outputs_survive_the_automatic_partial_reset():
     assert torch.allclose(intercepted + breaches, torch.full_like(breaches, env.n_attackers))
     # every defender is done when the episode terminates
     assert nxt[GROUP, "done"].squeeze(-1)[ended].all()
+
+
+def test_action_repeat_is_k_plain_steps_with_summed_reward():
+    """action_repeat=k: one step equals k steps of a twin environment (same seed) under the
+    same action, with the rewards summed; the episode cap still counts simulation steps."""
+    k = 3
+    rep = PerimeterDefenseEnv(3, batch_size=(4,), seed=5, action_repeat=k, max_steps=20)
+    ref = PerimeterDefenseEnv(3, batch_size=(4,), seed=5, max_steps=20)
+    rep.reset()
+    ref.reset()
+    g = torch.Generator().manual_seed(0)
+    for step in range(7):  # 21 simulation steps: the cap (20) falls inside the last repeat
+        action = torch.rand(4, 3, 2, generator=g) * 2 - 1
+        td = TensorDict({GROUP: TensorDict({"action": action}, [4, 3])}, [4])
+        out = rep.step(td.clone())["next"]
+        total = torch.zeros(4, 3, 1)
+        for _ in range(k):
+            nxt = ref.step(td.clone())["next"]
+            total += nxt[GROUP, "reward"]
+            if nxt["done"].all():
+                break
+        torch.testing.assert_close(out[GROUP, "reward"], total)
+        torch.testing.assert_close(out[GROUP, "observation"], nxt[GROUP, "observation"])
+        torch.testing.assert_close(out["state"], nxt["state"])
+        assert torch.equal(out["done"], nxt["done"])
+        if out["done"].all():
+            break
+    assert step == 6 and bool(out["truncated"].any())

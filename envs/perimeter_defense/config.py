@@ -89,6 +89,10 @@ class GameConfig:
     """Gusts start at this rate (1/s, a Bernoulli draw per step and environment)."""
     wind_gust_duration: float = 1.0
     """Length (s) of one gust; its direction is uniform in the horizontal plane."""
+    action_repeat: int = 1
+    """Simulation steps (of ``dt``) per environment step: the defenders' action is held for
+    this many steps and their rewards summed (``max_steps`` still counts simulation steps).
+    1 is the paper's game; more widens the action's effect on the return (docs/learning.md)."""
     action_drop_rate: float = 0.0
     """Probability, per defender and step, that the control step is dropped: the previous
     applied action (zero at the start of an episode) is held instead."""
@@ -134,6 +138,8 @@ class GameConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not isinstance(self.action_repeat, int) or self.action_repeat < 1:
+            raise ValueError(f"action_repeat must be an integer >= 1, got {self.action_repeat!r}")
         if not (isinstance(self.action_drop_rate, (int, float))
                 and 0 <= self.action_drop_rate <= 1):
             raise ValueError(f"action_drop_rate must be in [0, 1], got {self.action_drop_rate!r}")

@@ -336,6 +336,20 @@ class PerimeterDefenseEnv(EnvBase):
         if not torch.isfinite(action).all():
             raise ValueError("('defenders', 'action') holds non-finite values (NaN or inf)")
         action = action.reshape(E, n, 2).to(self.device, torch.float32).clamp(-1.0, 1.0)
+        # action repeat: the same command for cfg.action_repeat simulation steps, the
+        # rewards summed; a game or a defender that ends inside the repeat stops there
+        # (every simulation step already masks what is done)
+        reward, pair = self._advance(action)
+        for _ in range(cfg.action_repeat - 1):
+            more, pair = self._advance(action)
+            reward = reward + more
+        return self._output(reward=reward, pair=pair)
+
+    def _advance(self, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """One simulation step of ``dt`` under ``action`` ``(E, n, 2)``: the defenders' and
+        attackers' motion, the outcomes and the episode bookkeeping. Returns the defenders'
+        reward ``(E, n)`` and the pair features of the new positions."""
+        cfg, E, n = self.cfg, self.n_envs, self.n_defenders
         if cfg.action_drop_rate > 0:
             drop = torch.rand(E, n, generator=self._fault_rng, device=self.device)
             action = torch.where((drop < cfg.action_drop_rate).unsqueeze(-1),
@@ -343,7 +357,10 @@ class PerimeterDefenseEnv(EnvBase):
             self.d_prev_action = action
         if cfg.defender_loss_step is not None:
             self._lose_defender()
-        live = ~self.d_done & ~self.terminated.unsqueeze(-1)  # acting this step
+        # a game truncated inside an action repeat waits for the step's end (as with
+        # action_repeat 1, where the cap falls on a step boundary)
+        stopped = self.terminated | (self.steps >= cfg.max_steps)
+        live = ~self.d_done & ~stopped.unsqueeze(-1)  # acting this step
         p = self.params
         ty = self.d_type
         # defenders
@@ -372,12 +389,14 @@ class PerimeterDefenseEnv(EnvBase):
         vel[..., 2] = torch.where(on_ground, vel[..., 2].clamp_min(0.0), vel[..., 2])
         lv = live.unsqueeze(-1)
         self.d_pos = torch.where(lv, pos, self.d_pos)
-        self.d_vel = torch.where(lv, vel, torch.zeros_like(vel))
+        # a done defender stops; a stopped game (inside an action repeat) is left as it was
+        held = stopped.view(E, 1, 1)
+        self.d_vel = torch.where(lv, vel, torch.where(held, self.d_vel, torch.zeros_like(vel)))
         self.d_yaw = torch.where(live, yaw, self.d_yaw)
         self.d_pitch = torch.where(live, pitch, self.d_pitch)
-        self.d_rate = torch.where(lv, rate, torch.zeros_like(rate))
+        self.d_rate = torch.where(lv, rate, torch.where(held, self.d_rate, torch.zeros_like(rate)))
         # attackers: straight at full speed to their breach point, immune to wind
-        alive = self.a_alive & ~self.terminated.unsqueeze(-1)
+        alive = self.a_alive & ~stopped.unsqueeze(-1)
         if cfg.replan_breach_point:
             self._replan(alive)
         to_b = self.a_breach - self.a_pos
@@ -385,7 +404,8 @@ class PerimeterDefenseEnv(EnvBase):
         stride = torch.clamp(dist_b, max=cfg.attacker_speed * cfg.dt)
         a_vel = cfg.attacker_speed * to_b / dist_b.clamp_min(1e-9)
         self.a_pos = torch.where(alive.unsqueeze(-1), self.a_pos + stride * _unit(to_b), self.a_pos)
-        self.a_vel = torch.where(alive.unsqueeze(-1), a_vel, torch.zeros_like(a_vel))
+        self.a_vel = torch.where(alive.unsqueeze(-1), a_vel,
+                                 torch.where(held, self.a_vel, torch.zeros_like(a_vel)))
         # outcomes
         da = torch.cdist(self.d_pos, self.a_pos)  # (E, n, m)
         capture = (da < cfg.capture_radius) & live.unsqueeze(-1) & alive.unsqueeze(-2)
@@ -413,7 +433,7 @@ class PerimeterDefenseEnv(EnvBase):
         self.d_spent |= spent
         self.d_done |= spent | ~self._gather_attackers(self.a_alive)
         # episode bookkeeping
-        self.steps += (~self.terminated).long()
+        self.steps += (~stopped).long()
         self.n_intercepted += hit.sum(-1)
         self.n_breached += breach.sum(-1)
         self.coll_num += self.d_collided.sum(-1)
@@ -423,7 +443,7 @@ class PerimeterDefenseEnv(EnvBase):
         self.n_breached += torch.where(no_defender, self.a_alive.sum(-1), 0).float()
         self.a_alive &= ~no_defender.unsqueeze(-1)
         self.terminated |= ~self.a_alive.any(-1)
-        return self._output(reward=reward, pair=pair)
+        return reward, pair
 
     def _lose_defender(self) -> None:
         """The configured defender of every game at ``defender_loss_step`` drops out."""
