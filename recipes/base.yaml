@@ -10,7 +10,9 @@ env:
   n_defenders: 5
   n_attackers: null    # null: as many attackers as defenders
   num_envs: 64         # parallel games in one batched PerimeterDefenseEnv
-  kwargs: {}           # passed to PerimeterDefenseEnv(**kwargs); open (not struct)
+  kwargs:              # passed to PerimeterDefenseEnv(**kwargs); open (not struct)
+    action_repeat: 4   # each action held for 4 steps of dt (decisions at 5 Hz); paper: 1
+                       # (docs/learning.md: the velocity types learn only with it)
 
 algo:
   name: ???

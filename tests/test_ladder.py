@@ -15,11 +15,9 @@ from emfac.evaluate import evaluate
 from emfac.recipes import compose
 from emfac.trainer import Trainer, start_run
 
-FAST = ["trainer.num_threads=1", "trainer.progress=false", "env.num_envs=32",
-        "trainer.frames_per_batch=512", "trainer.updates_per_batch=32",
-        "trainer.learning_starts=8192", "trainer.init_random_frames=8192",
-        "eval.episodes=32", "eval.num_envs=32", "eval.every_frames=1000000",
-        "checkpoint.every_frames=1000000", "checkpoint.save_buffer=false"]
+FAST = ["trainer.num_threads=1", "trainer.progress=false", "eval.episodes=32",
+        "eval.num_envs=32", "eval.every_frames=1000000", "checkpoint.every_frames=1000000",
+        "checkpoint.save_buffer=false"]
 
 
 def test_itd3_learns_the_rate_rung():

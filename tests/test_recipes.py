@@ -2,6 +2,7 @@ import json
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 from test_trainer_common import TINY, game  # noqa: F401
 
 from emfac.cli import main
@@ -36,8 +37,8 @@ def test_paper_hyperparameters_are_one_override_away():
     default = compose("matd3_10v10")
     changed = {o.split("=")[0] for o in PAPER_OVERRIDES}
     for key in changed:
-        section, name = key.split(".")
-        assert default[section][name] != cfg[section][name], key
+        assert OmegaConf.select(default, key) != OmegaConf.select(cfg, key), key
+    assert cfg.env.kwargs.action_repeat == 1
 
 
 def test_overrides_apply():
