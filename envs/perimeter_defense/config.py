@@ -94,8 +94,9 @@ class GameConfig:
     this many steps and their rewards summed (``max_steps`` still counts simulation steps).
     1 is the paper's game; more widens the action's effect on the return (docs/learning.md)."""
     action_drop_rate: float = 0.0
-    """Probability, per defender and step, that the control step is dropped: the previous
-    applied action (zero at the start of an episode) is held instead."""
+    """Probability, per defender and environment step (one decision, action_repeat simulation
+    steps), that the control step is dropped: the previous applied action (zero at the start
+    of an episode) is held instead."""
     defender_loss_step: int | None = None
     """After this many steps one defender is lost: it stops flying, is done and can no longer
     intercept (None: never)."""

@@ -336,6 +336,11 @@ class PerimeterDefenseEnv(EnvBase):
         if not torch.isfinite(action).all():
             raise ValueError("('defenders', 'action') holds non-finite values (NaN or inf)")
         action = action.reshape(E, n, 2).to(self.device, torch.float32).clamp(-1.0, 1.0)
+        if cfg.action_drop_rate > 0:  # a dropped decision holds the previous applied one
+            drop = torch.rand(E, n, generator=self._fault_rng, device=self.device)
+            action = torch.where((drop < cfg.action_drop_rate).unsqueeze(-1),
+                                 self.d_prev_action, action)
+            self.d_prev_action = action
         # action repeat: the same command for cfg.action_repeat simulation steps, the
         # rewards summed; a game or a defender that ends inside the repeat stops there
         # (every simulation step already masks what is done)
@@ -350,11 +355,6 @@ class PerimeterDefenseEnv(EnvBase):
         attackers' motion, the outcomes and the episode bookkeeping. Returns the defenders'
         reward ``(E, n)`` and the pair features of the new positions."""
         cfg, E, n = self.cfg, self.n_envs, self.n_defenders
-        if cfg.action_drop_rate > 0:
-            drop = torch.rand(E, n, generator=self._fault_rng, device=self.device)
-            action = torch.where((drop < cfg.action_drop_rate).unsqueeze(-1),
-                                 self.d_prev_action, action)
-            self.d_prev_action = action
         if cfg.defender_loss_step is not None:
             self._lose_defender()
         # a game truncated inside an action repeat waits for the step's end (as with
