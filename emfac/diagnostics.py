@@ -21,7 +21,6 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 ACTION = ("defenders", "action")
-PARADIGMS = {"missile": range(8), "acceleration": range(8, 12), "velocity": range(12, 16)}
 
 
 def _critic_value(trainer, td) -> torch.Tensor:
@@ -56,8 +55,7 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
             q = _critic_value(trainer, td) if trainer.learn else None
             td, nxt_root = env.step_and_maybe_reset(td)
             nxt = td["next"]
-            live = ~td.get(("defenders", "done")).squeeze(-1) if ("defenders", "done") in \
-                td.keys(True) else torch.ones(games, trainer.info["n_agents"], dtype=torch.bool)
+            live = ~td.get(("defenders", "done")).squeeze(-1)
             steps.append({
                 "q": q, "reward": nxt.get(("defenders", "reward")).squeeze(-1),
                 "done": nxt.get(("defenders", "done")).squeeze(-1),
@@ -91,8 +89,11 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
         )
     a = torch.stack([s["action"] for s in steps])  # (T, E, n, 2)
     ty = torch.stack([s["type"] for s in steps])
-    for name, types in PARADIGMS.items():
-        m = live & (ty >= types.start) & (ty < types.stop)
+    from perimeter_defense.dynamics import PARADIGM_NAMES, dynamics_table
+
+    paradigm = torch.tensor([t.paradigm for t in dynamics_table()])[ty]  # the env's table
+    for k, name in enumerate(PARADIGM_NAMES):
+        m = live & (paradigm == k)
         if m.any():
             x = a[m]  # (k, 2): (yaw, pitch) commands
             out[f"{name}_mean_action"] = [round(v, 3) for v in x.mean(0).tolist()]

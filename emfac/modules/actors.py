@@ -16,6 +16,6 @@ def mlp_actor(info: dict, cfg) -> TensorDictModule:
     net = make_mlp(
         cfg.algo.mlp, info["n_agents"], info["obs_dim"], info["action_dim"],
         hidden=list(cfg.algo.hidden), activation=cfg.algo.activation, out_activation="tanh",
-        **network_options(cfg, info, obs_type_index(info), float(cfg.algo.actor_out_gain)),
+        **network_options(cfg, obs_type_index(info), float(cfg.algo.actor_out_gain)),
     )
     return TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION])

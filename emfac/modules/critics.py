@@ -15,7 +15,7 @@ def make_qvalue(info: dict, cfg) -> TensorDictSequential:
     mlp = make_mlp(
         cfg.algo.mlp, info["n_agents"], builder.out_dim, 1,
         hidden=list(cfg.algo.hidden), activation=cfg.algo.activation,
-        **network_options(cfg, info, obs_type_index(info) if builder.obs_first else None,
+        **network_options(cfg, obs_type_index(info) if builder.obs_first else None,
                           agent_id=not builder.obs_first),
     )
     head = TensorDictModule(mlp, in_keys=[CRITIC_INPUT], out_keys=[STATE_ACTION_VALUE])

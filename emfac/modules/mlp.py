@@ -199,7 +199,7 @@ def make_mlp(kind: str, n_agents: int, in_features: int, out_features: int,
     raise KeyError(f"unknown algo.mlp {kind!r}; known: per_agent, multiagent_mlp")
 
 
-def network_options(cfg, info: dict, type_index: int | None, out_gain: float = 1.0,
+def network_options(cfg, type_index: int | None, out_gain: float = 1.0,
                     agent_id: bool = False) -> dict:
     """The recipe's network options (``algo.share_params``, ``type_input``, ``input_norm``,
     ``init``) for one network whose input holds the type at ``type_index`` (None: nowhere).
