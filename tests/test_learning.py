@@ -36,12 +36,14 @@ def _critic_slices(trainer):
     return [p for p in trainer.loss.module.qvalue_network_params.values(True, True)]
 
 
+@pytest.mark.parametrize("critic_input", ["global", "agent_global"])
 @pytest.mark.parametrize("recipe", ["matd3_3v3", "maddpg_3v3"])
-def test_maddpg_actor_follows_its_own_critic_only(recipe):
+def test_maddpg_actor_follows_its_own_critic_only(recipe, critic_input):
     """MADDPG: actor i climbs dQ_i/da_i. Perturbing the other agents' critics leaves actor i's
     gradient unchanged; perturbing its own critic changes it."""
     torch.manual_seed(0)
-    trainer = _trainer(recipe, ["algo.share_params=false"])  # one critic per agent to perturb
+    # one critic per agent, to perturb
+    trainer = _trainer(recipe, ["algo.share_params=false", f"algo.critic_input={critic_input}"])
     td = _batch(trainer)
     g0 = _actor_grads(trainer, td)
     module = trainer.loss.module
@@ -75,6 +77,23 @@ def test_maddpg_critic_values_unchanged_by_the_gradient_masking():
     a = td.get(ACTION).clone().requires_grad_(True)
     masked = builder.build(td.clone().set(ACTION, a))
     torch.testing.assert_close(masked, plain)
+
+
+def test_agent_global_input_is_own_obs_own_action_state_then_the_others():
+    """Row i of ``agent_global`` is [o_i, a_i, s, a_j for j != i in index order], built here
+    by a plain loop; a shared critic over it gets the type one-hot and no agent id."""
+    torch.manual_seed(0)
+    trainer = _trainer("matd3_3v3", ["algo.critic_input=agent_global"])
+    td = _batch(trainer)
+    obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
+    want = torch.stack([
+        torch.cat([obs[:, i], act[:, i], state, *[act[:, j] for j in range(3) if j != i]], -1)
+        for i in range(3)], 1)
+    builder = trainer.qvalue[0]
+    torch.testing.assert_close(builder.build(td), want)
+    assert builder.out_dim == want.shape[-1]
+    net = trainer.qvalue[1].module
+    assert net.share_params and not net.agent_id
 
 
 def test_type_onehot_reads_the_observation_type():

@@ -2,6 +2,7 @@
 from emfac.modules.actors import mlp_actor
 from emfac.modules.critic_inputs import (
     CRITIC_INPUT,
+    AgentGlobalState,
     CriticInputBuilder,
     GlobalStateJointAction,
     LocalObsAction,
@@ -12,6 +13,7 @@ from emfac.modules.mlp import PerAgentLinear, PerAgentMLP
 __all__ = [
     "CRITIC_INPUT",
     "STATE_ACTION_VALUE",
+    "AgentGlobalState",
     "CriticInputBuilder",
     "GlobalStateJointAction",
     "LocalObsAction",

@@ -8,6 +8,7 @@ Each builder reads the transition and writes ``("defenders", "critic_input")`` o
 |----------|-----------------------------------------|-------------------------|
 | `local`  | own observation, own action             | obs_dim + act_dim       |
 | `global` | global ``"state"``, joint action        | state_dim + n * act_dim |
+| `agent_global` | own obs and action, ``"state"``, the others' actions | obs_dim + state_dim + n * act_dim |
 """
 from __future__ import annotations
 
@@ -88,5 +89,39 @@ class GlobalStateJointAction(CriticInputBuilder):
         return x.expand(*x.shape[:-2], n, x.shape[-1])
 
 
+class AgentGlobalState(CriticInputBuilder):
+    """Centralised critics seen from agent i: ``[o_i, a_i, s, a_{-i}]``.
+
+    The global state of ``global`` holds world coordinates and headings, from which a critic
+    must work out where agent i's target lies in agent i's own frame; the own observation
+    carries that directly (HARL's agent-specific "FP" state, MAPPO's agent-specific global
+    state). The own action comes first and the others' follow in index order without agent i,
+    so one shared critic needs no agent id to find its own slot. When the actions carry
+    gradient (the actor step), the others' actions are detached: MADDPG's
+    ``grad_{a_i} Q_i(x, a_1..a_n)`` with the other agents' actions given.
+    Shape: ``(*B, n, obs_dim + act_dim + state_dim + (n - 1) act_dim)``.
+    """
+
+    def __init__(self, info: dict):
+        super().__init__()
+        self.in_keys = [OBS, "state", ACTION]
+        n = self.n = info["n_agents"]
+        self.out_dim = info["obs_dim"] + info["state_dim"] + n * info["action_dim"]
+        # row i lists the other agents in index order: others[i] = [0..n-1] without i
+        others = torch.arange(n).expand(n, n)[~torch.eye(n, dtype=torch.bool)].view(n, n - 1)
+        # a plain attribute, not a buffer: the losses copy buffers into their (soft-updated)
+        # target parameters, and an index is not a parameter
+        self.others = others
+
+    def build(self, td):
+        obs, state, action = td.get(OBS), td.get("state"), td.get(ACTION)
+        n = self.n
+        rest = action.detach() if action.requires_grad else action
+        rest = rest[..., self.others.to(action.device), :].flatten(-2)  # (*B, n, (n-1) act)
+        s = state.unsqueeze(-2).expand(*state.shape[:-1], n, state.shape[-1])
+        return torch.cat([obs, action, s, rest], -1)
+
+
 CRITIC_INPUTS.register("local")(lambda info, cfg: LocalObsAction(info))
 CRITIC_INPUTS.register("global")(lambda info, cfg: GlobalStateJointAction(info))
+CRITIC_INPUTS.register("agent_global")(lambda info, cfg: AgentGlobalState(info))
