@@ -2,13 +2,19 @@
 
 * ``AgentAttention`` f_att: observation ``(*B, n, o)`` -> one score per other agent
   ``(*B, n, n-1)`` (and the neighbour mask). A single scorer MLP, shared by all agents, maps
-  ``[other-agent triple (3), own features (self, target, extras)]`` to a scalar, vectorised
-  over the ``n-1`` blocks, so the same weights work for any number of agents.
+  ``[other-agent block (w), own features (everything else)]`` to a scalar, vectorised over
+  the ``n-1`` blocks, so the same weights work for any number of agents. Where the blocks
+  sit, their width w and who is a neighbour come from a
+  :class:`~emfac.modules.high_level_action.Neighbourhood` (this game: w = 3, distance first).
 * ``RewardDecoder`` D_R: (attention-weighted observation, own action) -> predicted reward
   ``(*B, n, 1)``; trained with the MSE loss (Eq. L2).
 * ``topk_softmax`` / ``TopKAttention``: keep the ``n_kept(k, n-1)`` highest-scoring
   neighbours and softmax over the kept scores only; every other weight is exactly 0.
 * ``AttentionWeightedObservation``: s_hat_i = (s_i-other, s_i-agent * w'_i).
+
+Every module's default keys are ``(group, name)`` (:class:`GroupKeys`): the group of the
+neighbourhood for the modules that take one, ``group=`` (default ``"defenders"``) for the
+others.
 * ``NoGrad``: runs a module trained elsewhere inside another network (a critic) without
   registering its parameters there and without any gradient reaching them.
 
@@ -23,19 +29,18 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from emfac.modules.high_level_action import (
-    ACTION,
-    NEIGHBOUR_MASK,
-    OBS,
-    OTHER_DIM,
+    DEFAULT_GROUP,
+    GroupKeys,
     Neighbourhood,
     make_mlp,
     n_kept,
 )
 
-SCORES = ("defenders", "attention_scores")
-WEIGHTS = ("defenders", "attention_weights")
-ATT_OBS = ("defenders", "attended_observation")
-REWARD_PRED = ("defenders", "reward_pred")
+_KEYS = GroupKeys(DEFAULT_GROUP)
+SCORES = _KEYS.attention_scores
+WEIGHTS = _KEYS.attention_weights
+ATT_OBS = _KEYS.attended_observation
+REWARD_PRED = _KEYS.reward_pred
 
 
 def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -71,68 +76,84 @@ class AgentAttention(TensorDictModuleBase):
     """f_att: one score per other agent from the observation, for any number of agents.
 
     Args:
-        neighbourhood: where the others' blocks are and who is a neighbour.
+        neighbourhood: where the others' blocks are, their width w, who is a neighbour, and
+            the group whose keys are the defaults.
         obs_dim: o.
         hidden: the scorer MLP's hidden sizes.
-        in_keys: ``[observation]``; out_keys: ``[attention_scores, neighbour_mask]``.
+        in_keys: ``[observation]`` (+ the neighbourhood's ``mask_key`` when it has one);
+            out_keys: ``[attention_scores, neighbour_mask]`` (the mask as bool
+            ``(*B, n, n-1)`` in the blocks' order, whatever the neighbourhood's mode).
 
     ``scores(obs)`` ``(*B, n, n-1)`` (raw), ``dense_weights(obs)`` (masked softmax over the
     neighbours: what the reward decoder is trained on).
     """
 
     def __init__(self, neighbourhood: Neighbourhood, obs_dim: int,
-                 hidden: Sequence[int] = (32,), in_keys=(OBS,),
-                 out_keys=(SCORES, NEIGHBOUR_MASK)):
+                 hidden: Sequence[int] = (32,), in_keys=None, out_keys=None):
         super().__init__()
-        self.in_keys, self.out_keys = list(in_keys), list(out_keys)
+        k = neighbourhood.keys
+        self.in_keys = list(in_keys or (k.observation,))
+        if neighbourhood.mask_key is not None and neighbourhood.mask_key not in self.in_keys:
+            self.in_keys.append(neighbourhood.mask_key)
+        self.out_keys = list(out_keys or (k.attention_scores, k.neighbour_mask))
         self.nb = neighbourhood
-        own_dim = obs_dim - OTHER_DIM * (neighbourhood.n - 1)
-        self.scorer = make_mlp(OTHER_DIM + own_dim, 1, hidden, lambda: nn.ReLU(inplace=True))
+        self.other_dim = w = neighbourhood.other_dim
+        own_dim = obs_dim - w * (neighbourhood.n - 1)
+        if own_dim < 0:
+            raise ValueError(f"obs_dim {obs_dim} is smaller than the others' blocks")
+        self.scorer = make_mlp(w + own_dim, 1, hidden, lambda: nn.ReLU(inplace=True))
 
     def scores(self, obs: torch.Tensor) -> torch.Tensor:
-        """scorer([triple_ik, own_i]) for every i and k, ``(*B, n, n-1)``.
+        """scorer([block_ik, own_i]) for every i and k, ``(*B, n, n-1)``.
 
         The first layer is split (W [t, u] = W_t t + W_u u) so the own-feature part is computed
         once per agent, not once per pair: same function, n-1 times less work there.
         """
-        tri = self.nb.triples(obs)  # (*B, n, n-1, 3)
-        if tri.shape[-2] == 0:  # a single agent: nobody to score
-            return tri.sum(-1)
+        blk = self.nb.blocks(obs)  # (*B, n, n-1, w)
+        if blk.shape[-2] == 0:  # a single agent: nobody to score
+            return blk.sum(-1)
+        w = self.other_dim
         first = self.scorer[0]
-        w_t, w_u = first.weight[:, :OTHER_DIM], first.weight[:, OTHER_DIM:]
+        w_t, w_u = first.weight[:, :w], first.weight[:, w:]
         own = torch.nn.functional.linear(self.nb.own(obs), w_u, first.bias)  # (*B, n, H)
-        # one (pairs, 3) x (3, H) matmul over all n (n-1) pairs, then the own part added in
-        # place. The triples are a strided slice of the observation; without the reshape
+        # one (pairs, w) x (w, H) matmul over all n (n-1) pairs, then the own part added in
+        # place. The blocks are a strided slice of the observation; without the reshape
         # (a small copy) matmul falls back to one tiny gemm per row, 10-20x slower.
         H = own.shape[-1]
-        h = (tri.reshape(-1, OTHER_DIM) @ w_t.t()).view(*tri.shape[:-1], H)  # (*B, n, n-1, H)
+        h = (blk.reshape(-1, w) @ w_t.t()).view(*blk.shape[:-1], H)  # (*B, n, n-1, H)
         h += own.unsqueeze(-2)
         return self.scorer[1:](h).squeeze(-1)
 
-    def mask(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.nb.mask(obs)
+    def mask(self, obs: torch.Tensor, td=None) -> torch.Tensor:
+        """The neighbours ``(*B, n, n-1)`` bool; ``td`` is read when the mask is a key."""
+        return self.nb.mask(obs, td)
 
-    def dense_weights(self, obs: torch.Tensor) -> torch.Tensor:
-        return masked_softmax(self.scores(obs), self.mask(obs))
+    def dense_weights(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Masked softmax of the scores over the neighbours (``mask``: the neighbourhood's
+        when ``None``; required when the neighbourhood reads its mask from a key)."""
+        return masked_softmax(self.scores(obs), self.mask(obs) if mask is None else mask)
 
     def forward(self, td):
         obs = td.get(self.in_keys[0])
         td.set(self.out_keys[0], self.scores(obs))
         if len(self.out_keys) > 1:
-            td.set(self.out_keys[1], self.mask(obs))
+            td.set(self.out_keys[1], self.mask(obs, td))
         return td
 
 
 class TopKAttention(TensorDictModuleBase):
     """Sparsify scores to the top ``n_kept(rate, n-1)`` neighbours, softmax over the kept.
 
-    in_keys: ``[attention_scores, neighbour_mask]``; out_keys: ``[attention_weights]``.
+    in_keys: ``[attention_scores, neighbour_mask]`` (only the scores: every other agent may
+    be kept); out_keys: ``[attention_weights]``; by default under ``group``.
     """
 
-    def __init__(self, rate: float = 0.3, min_keep: int = 1, in_keys=(SCORES, NEIGHBOUR_MASK),
-                 out_keys=(WEIGHTS,)):
+    def __init__(self, rate: float = 0.3, min_keep: int = 1, in_keys=None, out_keys=None,
+                 group: str = DEFAULT_GROUP):
         super().__init__()
-        self.in_keys, self.out_keys = list(in_keys), list(out_keys)
+        k = GroupKeys(group)
+        self.in_keys = list(in_keys or (k.attention_scores, k.neighbour_mask))
+        self.out_keys = list(out_keys or (k.attention_weights,))
         self.rate, self.min_keep = float(rate), int(min_keep)
 
     def forward(self, td):
@@ -143,14 +164,17 @@ class TopKAttention(TensorDictModuleBase):
 
 
 class AttentionWeightedObservation(TensorDictModuleBase):
-    """s_hat_i = (s_i-other, s_i-agent * w_i): the others' triples scaled by their weights.
+    """s_hat_i = (s_i-other, s_i-agent * w_i): the others' blocks scaled by their weights.
 
-    in_keys: ``[observation, attention_weights]``; out_keys: ``[attended_observation]``.
+    in_keys: ``[observation, attention_weights]``; out_keys: ``[attended_observation]``
+    ``(*B, n, o)``; by default under the neighbourhood's group.
     """
 
-    def __init__(self, neighbourhood: Neighbourhood, in_keys=(OBS, WEIGHTS), out_keys=(ATT_OBS,)):
+    def __init__(self, neighbourhood: Neighbourhood, in_keys=None, out_keys=None):
         super().__init__()
-        self.in_keys, self.out_keys = list(in_keys), list(out_keys)
+        k = neighbourhood.keys
+        self.in_keys = list(in_keys or (k.observation, k.attention_weights))
+        self.out_keys = list(out_keys or (k.attended_observation,))
         self.nb = neighbourhood
 
     def forward(self, td):
@@ -162,13 +186,16 @@ class AttentionWeightedObservation(TensorDictModuleBase):
 class RewardDecoder(TensorDictModuleBase):
     """D_R: (attention-weighted observation, own action) -> predicted reward ``(*B, n, 1)``.
 
-    in_keys: ``[attended_observation, action]``; out_keys: ``[reward_pred]``.
+    in_keys: ``[attended_observation, action]``; out_keys: ``[reward_pred]``; by default
+    under ``group``.
     """
 
     def __init__(self, obs_dim: int, action_dim: int = 2, hidden: Sequence[int] = (128, 128),
-                 in_keys=(ATT_OBS, ACTION), out_keys=(REWARD_PRED,)):
+                 in_keys=None, out_keys=None, group: str = DEFAULT_GROUP):
         super().__init__()
-        self.in_keys, self.out_keys = list(in_keys), list(out_keys)
+        k = GroupKeys(group)
+        self.in_keys = list(in_keys or (k.attended_observation, k.action))
+        self.out_keys = list(out_keys or (k.reward_pred,))
         self.net = make_mlp(obs_dim + action_dim, 1, hidden)
 
     def decode(self, attended_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -180,14 +207,15 @@ class RewardDecoder(TensorDictModuleBase):
 
 
 def attention_reward_loss(attention: AgentAttention, reward_decoder: RewardDecoder,
-                          obs: torch.Tensor, action: torch.Tensor,
-                          reward: torch.Tensor) -> torch.Tensor:
+                          obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
+                          mask: torch.Tensor | None = None) -> torch.Tensor:
     """Eq. L2: MSE(D_R(s_hat_i, a_i), r_i), s_hat_i weighted by f_att's dense (masked) softmax.
 
     The dense softmax keeps f_att differentiable everywhere; the critic uses the sparse top-k
-    of the same scores.
+    of the same scores. ``mask``: the neighbours ``(*B, n, n-1)``, when the neighbourhood
+    reads them from a key (``Neighbourhood.mask(obs, td)``); ``None`` computes them.
     """
-    w = attention.dense_weights(obs)
+    w = attention.dense_weights(obs, mask)
     pred = reward_decoder.decode(attention.nb.weight_observation(obs, w), action)
     return torch.nn.functional.mse_loss(pred, reward)
 

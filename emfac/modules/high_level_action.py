@@ -14,33 +14,71 @@ Shapes (``*B`` batch dims, ``n`` agents, ``h`` = ``high_action_dim``, ``o`` = ob
   parameterised as ``s_t + delta``. Trained with the Huber loss (Eq. L1) by
   :class:`emfac.losses.representation.RepresentationLoss`.
 
-The neighbourhood (:class:`Neighbourhood`) is "all other live defenders" by default; with
-``radius`` set, only those whose observed distance is ``<= radius``. A done defender shows
-in the others' blocks at ``far_distance`` (5.0, the environment's ``obs_far_distance``) and is
-never a neighbour. See docs/emfac.md.
+The neighbourhood (:class:`Neighbourhood`) says where the other agents' blocks sit in the
+observation and who counts as a neighbour. Its defaults are this game's: blocks of 3 features
+with the distance first, "all other live defenders" (a done defender shows at ``far_distance``,
+5.0, the environment's ``obs_far_distance``, and is never a neighbour), optionally only those
+within ``radius``. Other layouts and neighbour rules (a distance computed from the block, a
+mask the environment provides, no mask) are arguments; see docs/plugins.md and docs/emfac.md.
+
+Keys: every module reads and writes ``(group, name)`` keys; :class:`GroupKeys` derives them
+all from one group name (``"defenders"`` by default, e.g. ``"agents"`` for VMAS).
 """
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-OBS = ("defenders", "observation")
-ACTION = ("defenders", "action")
-DYNAMICS_TYPE = ("defenders", "dynamics_type")
-HIGH_ACTION = ("defenders", "high_action")
-MEAN_HIGH_ACTION = ("defenders", "mean_high_action")
-NEXT_OBS_PRED = ("defenders", "next_observation_pred")
-NEIGHBOUR_MASK = ("defenders", "neighbour_mask")
+
+@dataclass(frozen=True)
+class GroupKeys:
+    """The tensordict keys EMFAC's modules read and write, all ``(group, name)``.
+
+    One group name sets every default key: ``GroupKeys("agents").observation`` is
+    ``("agents", "observation")``. The modules take ``group=`` and derive their default
+    ``in_keys``/``out_keys`` from it; explicit ``in_keys``/``out_keys`` still win.
+    """
+
+    group: str = "defenders"
+
+    def key(self, name: str) -> tuple[str, str]:
+        return (self.group, name)
+
+    # environment keys
+    observation = property(lambda self: self.key("observation"))
+    action = property(lambda self: self.key("action"))
+    dynamics_type = property(lambda self: self.key("dynamics_type"))
+    # written by the modules
+    high_action = property(lambda self: self.key("high_action"))
+    mean_high_action = property(lambda self: self.key("mean_high_action"))
+    next_observation_pred = property(lambda self: self.key("next_observation_pred"))
+    neighbour_mask = property(lambda self: self.key("neighbour_mask"))
+    attention_scores = property(lambda self: self.key("attention_scores"))
+    attention_weights = property(lambda self: self.key("attention_weights"))
+    attended_observation = property(lambda self: self.key("attended_observation"))
+    reward_pred = property(lambda self: self.key("reward_pred"))
+
+
+DEFAULT_GROUP = "defenders"
+_KEYS = GroupKeys(DEFAULT_GROUP)
+OBS = _KEYS.observation
+ACTION = _KEYS.action
+DYNAMICS_TYPE = _KEYS.dynamics_type
+HIGH_ACTION = _KEYS.high_action
+MEAN_HIGH_ACTION = _KEYS.mean_high_action
+NEXT_OBS_PRED = _KEYS.next_observation_pred
+NEIGHBOUR_MASK = _KEYS.neighbour_mask
 
 N_TYPES = 16
 SELF_DIM = 9
-OTHER_DIM = 3
+OTHER_DIM = 3  # this game's other-agent block: distance, relative pitch, relative yaw
 TYPE_INDEX = 8  # own type / 15 in the self block
 
 
@@ -82,61 +120,188 @@ def types_from_obs(obs: torch.Tensor, layout: dict | None = None,
     The critic reads the type from the observation so that it needs no key the replay buffer
     does not store (``("next", "defenders", "dynamics_type")`` is not in a sampled batch).
     """
-    start = layout["self"].start if layout is not None else 0
+    start = layout["self"].start if layout is not None and "self" in layout else 0
     t = torch.round(obs[..., start + TYPE_INDEX] * (n_types - 1)).long()
     return t.clamp(0, n_types - 1)
+
+
+class BlockNorm:
+    """A distance read from an other-agent block: the Euclidean norm of its features
+    ``[start:stop]`` (e.g. a relative position), ``(*B, n, n-1, w)`` -> ``(*B, n, n-1)``,
+    in the block's units. A class rather than a lambda so that it pickles and prints."""
+
+    def __init__(self, start: int = 0, stop: int | None = None):
+        self.start, self.stop = int(start), None if stop is None else int(stop)
+
+    def __call__(self, blocks: torch.Tensor) -> torch.Tensor:
+        return torch.linalg.vector_norm(blocks[..., self.start:self.stop], dim=-1)
+
+    def __repr__(self) -> str:
+        return f"BlockNorm({self.start}, {self.stop})"
+
+
+def _others_slice(layout, n_blocks: int, width: int) -> tuple[dict, slice]:
+    """Normalise the ways of saying where the others' blocks sit to ``(layout dict, slice)``."""
+    if isinstance(layout, bool):
+        raise TypeError("layout must be None, a dict with an 'others' slice, an int or a slice")
+    if isinstance(layout, int):  # the first feature of the first block
+        sl = slice(layout, layout + width * n_blocks)
+        return {"others": sl}, sl
+    if isinstance(layout, slice):
+        return {"others": layout}, layout
+    if isinstance(layout, dict) and isinstance(layout.get("others"), slice):
+        return dict(layout), layout["others"]
+    raise TypeError("layout must be None, a dict with an 'others' slice, an int or a slice, "
+                    f"got {layout!r}")
 
 
 class Neighbourhood:
     """Where the other agents sit in the observation, and who counts as a neighbour.
 
+    Agent i's observation ``(*B, n, o)`` holds ``n - 1`` contiguous blocks of ``other_dim``
+    features, one per other agent, block ``k`` being agent ``k + (k >= i)`` (the others in the
+    environment's agent order, self skipped). Everything outside the blocks is the agent's own
+    part (:meth:`own`).
+
     Args:
         n_agents: n.
-        layout: ``{"self", "others", "target"[, "extra"]}`` slices (``env.obs_layout``);
-            ``None``: :func:`default_layout`.
-        radius: ``None`` (default): every other live agent is a neighbour; a float: only
-            those whose observed distance is ``<= radius``.
-        far_distance: the distance the environment writes for a done agent
-            (``obs_far_distance``); agents at or beyond it are never neighbours.
+        layout: where the blocks sit. ``None``: this game's :func:`default_layout`; a dict
+            with an ``"others"`` slice (``env.obs_layout``; its other entries are kept for
+            whoever reads them); an int ``s``: the blocks start at feature ``s``; a slice:
+            the blocks' features. The slice must hold exactly ``n - 1`` blocks.
+        other_dim: w, the features in one block (this game: 3).
+        distance: who is a neighbour, from the blocks. An int: the feature inside the block
+            that is the distance (this game: 0); a callable ``(*B, n, n-1, w) ->
+            (*B, n, n-1)`` (e.g. :class:`BlockNorm` for a relative-position block);
+            ``None``: every other agent is a neighbour (no mask).
+        radius: with a distance, only agents at distance ``<= radius`` are neighbours;
+            ``None`` (default): no limit.
+        far_distance: with a distance, the value the environment writes for an absent agent
+            (this game's ``obs_far_distance``, 5.0: a done defender); agents at or beyond it
+            are never neighbours. ``None``: no such marker.
+        mask_key: read the mask from the tensordict under this key instead of computing it:
+            bool ``(*B, n, n-1)`` in the blocks' order, or ``(*B, n, n)`` indexed by agent
+            (the diagonal is dropped). ``distance``, ``radius`` and ``far_distance`` are
+            then unused.
+        group: the agent group whose keys the attention modules use by default
+            (:class:`GroupKeys`).
+
+    ``mode`` is ``"distance"``, ``"mask_key"`` or ``"all"``.
     """
 
-    def __init__(self, n_agents: int, layout: dict | None = None, radius: float | None = None,
-                 far_distance: float = 5.0):
+    def __init__(self, n_agents: int, layout=None, other_dim: int = OTHER_DIM, *legacy,
+                 distance: int | Callable[[torch.Tensor], torch.Tensor] | None = 0,
+                 radius: float | None = None, far_distance: float | None = 5.0,
+                 mask_key=None, group: str = DEFAULT_GROUP):
+        if legacy:
+            # the signature before other_dim: Neighbourhood(n, layout, radius, far_distance);
+            # four positional arguments are unambiguous, so old call sites keep working
+            if len(legacy) != 1 or radius is not None:
+                raise TypeError("Neighbourhood(n_agents, layout, other_dim, *, distance=..., "
+                                "radius=..., far_distance=..., mask_key=..., group=...)")
+            radius, far_distance, other_dim = other_dim, legacy[0], OTHER_DIM
+        if isinstance(other_dim, bool) or not isinstance(other_dim, int) or other_dim < 1:
+            raise TypeError(f"other_dim must be a positive int, got {other_dim!r}")
         self.n = int(n_agents)
-        self.layout = dict(layout) if layout is not None else default_layout(self.n)
+        self.other_dim = other_dim
+        if layout is None:
+            layout = default_layout(self.n)
+        self.layout, sl = _others_slice(layout, self.n - 1, other_dim)
+        if sl.stop - sl.start != other_dim * (self.n - 1) or sl.step not in (None, 1):
+            raise ValueError(f"others slice {sl} does not hold {self.n - 1} blocks of {other_dim}")
+        if isinstance(distance, int) and not isinstance(distance, bool):
+            if not 0 <= distance < other_dim:
+                raise ValueError(f"distance index {distance} is outside a block of {other_dim}")
+        elif distance is not None and not callable(distance):
+            raise TypeError(f"distance must be an int, a callable or None, got {distance!r}")
+        if mask_key is not None and radius is not None:
+            raise ValueError("radius applies to a distance; with mask_key the mask is read as is")
+        self.distance = distance
         self.radius = None if radius is None else float(radius)
-        self.far_distance = float(far_distance)
-        sl = self.layout["others"]
-        if sl.stop - sl.start != OTHER_DIM * (self.n - 1):
-            raise ValueError(f"others slice {sl} does not hold {self.n - 1} triples")
+        self.far_distance = None if far_distance is None else float(far_distance)
+        self.mask_key = mask_key
+        self.keys = GroupKeys(group)
+
+    @property
+    def group(self) -> str:
+        return self.keys.group
+
+    @property
+    def mode(self) -> str:
+        if self.mask_key is not None:
+            return "mask_key"
+        return "all" if self.distance is None else "distance"
 
     @property
     def others(self) -> slice:
         return self.layout["others"]
 
+    def blocks(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(*B, n, o)`` -> ``(*B, n, n-1, w)``: the other agents' blocks (a view)."""
+        return obs[..., self.others].unflatten(-1, (self.n - 1, self.other_dim))
+
     def triples(self, obs: torch.Tensor) -> torch.Tensor:
-        """``(*B, n, o)`` -> ``(*B, n, n-1, 3)`` (distance, relative pitch, relative yaw)."""
-        return obs[..., self.others].unflatten(-1, (self.n - 1, OTHER_DIM))
+        """This game's name for :meth:`blocks` (distance, relative pitch, relative yaw)."""
+        return self.blocks(obs)
 
     def own(self, obs: torch.Tensor) -> torch.Tensor:
-        """Everything that is not about another agent (self, target, extras): ``(*B, n, o - 3(n-1))``."""
+        """Everything that is not about another agent (self, target, extras): ``(*B, n, o - w(n-1))``."""
         sl = self.others
         return torch.cat([obs[..., :sl.start], obs[..., sl.stop:]], -1)
 
-    def mask(self, obs: torch.Tensor) -> torch.Tensor:
-        """``(*B, n, n-1)`` bool: other agent k is a neighbour of agent i."""
-        d = self.triples(obs)[..., 0]
-        m = d < self.far_distance - 1e-6
+    def distances(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(*B, n, n-1)``: each other agent's distance, in the block's units."""
+        blocks = self.blocks(obs)
+        if callable(self.distance):
+            return self.distance(blocks)
+        if self.distance is None:
+            raise ValueError("this neighbourhood has no distance (distance=None)")
+        return blocks[..., self.distance]
+
+    def mask(self, obs: torch.Tensor, td=None) -> torch.Tensor:
+        """``(*B, n, n-1)`` bool: other agent k is a neighbour of agent i.
+
+        ``td``: the tensordict to read ``mask_key`` from (needed only in that mode).
+        """
+        if self.mask_key is not None:
+            if td is None:
+                raise ValueError(f"the neighbour mask is read from {self.mask_key!r}: pass td")
+            return self.from_agent_mask(td.get(self.mask_key))
+        if self.distance is None:
+            return torch.ones(obs.shape[:-1] + (self.n - 1,), dtype=torch.bool,
+                              device=obs.device)
+        d = self.distances(obs)
+        m = torch.ones_like(d, dtype=torch.bool)
+        if self.far_distance is not None:
+            m = d < self.far_distance - 1e-6
         if self.radius is not None:
             m = m & (d <= self.radius)
         return m
 
+    def from_agent_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        """A mask ``(*B, n, n-1)`` in the blocks' order, or ``(*B, n, n)`` by agent (turned
+        into the former), as bool ``(*B, n, n-1)``."""
+        mask = mask.bool()
+        if mask.shape[-1] == self.n:
+            mask = mask.gather(-1, others_index(self.n, mask.device).expand(*mask.shape[:-1], -1))
+        if mask.shape[-2:] != (self.n, self.n - 1):
+            raise ValueError(f"a neighbour mask must be (*B, {self.n}, {self.n - 1}) or "
+                             f"(*B, {self.n}, {self.n}), got {tuple(mask.shape)}")
+        return mask
+
     def weight_observation(self, obs: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """s_hat = (s_other, s_agent * w): the others' triples scaled by ``weights``
+        """s_hat = (s_other, s_agent * w): the others' blocks scaled by ``weights``
         ``(*B, n, n-1)``, every other entry unchanged."""
         sl = self.others
-        w = (self.triples(obs) * weights.unsqueeze(-1)).flatten(-2)
+        w = (self.blocks(obs) * weights.unsqueeze(-1)).flatten(-2)
         return torch.cat([obs[..., :sl.start], w, obs[..., sl.stop:]], -1)
+
+    def __repr__(self) -> str:
+        how = {"distance": f"distance={self.distance!r}, radius={self.radius}, "
+                           f"far_distance={self.far_distance}",
+               "mask_key": f"mask_key={self.mask_key!r}", "all": "distance=None"}[self.mode]
+        return (f"Neighbourhood(n_agents={self.n}, others={self.others}, "
+                f"other_dim={self.other_dim}, {how}, group={self.group!r})")
 
 
 def mean_over_neighbours(values: torch.Tensor, weights: torch.Tensor | None = None,
@@ -170,14 +335,17 @@ class HighLevelActionEncoder(TensorDictModuleBase):
         n_types: number of dynamics types (16).
         hidden: MLP hidden sizes.
         type_encoding: ``"onehot"`` (default) or ``"embedding"`` (a learnt ``embed_dim`` vector).
-        in_keys: ``[action, dynamics_type]``; out_keys: ``[high_action]``.
+        in_keys: ``[action, dynamics_type]``; out_keys: ``[high_action]``; by default under
+            ``group`` (:class:`GroupKeys`).
     """
 
     def __init__(self, action_dim: int = 2, high_action_dim: int = 4, n_types: int = N_TYPES,
                  hidden: Sequence[int] = (128, 128), type_encoding: str = "onehot",
-                 embed_dim: int = 8, in_keys=(ACTION, DYNAMICS_TYPE), out_keys=(HIGH_ACTION,)):
+                 embed_dim: int = 8, in_keys=None, out_keys=None, group: str = DEFAULT_GROUP):
         super().__init__()
-        self.in_keys, self.out_keys = list(in_keys), list(out_keys)
+        k = GroupKeys(group)
+        self.in_keys = list(in_keys or (k.action, k.dynamics_type))
+        self.out_keys = list(out_keys or (k.high_action,))
         self.action_dim, self.high_action_dim, self.n_types = action_dim, high_action_dim, n_types
         self.type_encoding = type_encoding
         if type_encoding == "onehot":
@@ -218,15 +386,18 @@ class HighLevelActionEncoder(TensorDictModuleBase):
 class MeanHighLevelAction(TensorDictModuleBase):
     """Writes the mean high-level action of the neighbours (optionally attention-weighted).
 
-    in_keys: ``[high_action, neighbour_mask]`` or, with ``weights_key``,
-    ``[high_action, neighbour_mask, weights]``; out_keys: ``[mean_high_action]``.
+    in_keys: ``[high_action, neighbour_mask]`` or, with ``weights_key`` (e.g.
+    ``GroupKeys(group).attention_weights``), ``[high_action, neighbour_mask, weights]``;
+    out_keys: ``[mean_high_action]``; by default under ``group`` (:class:`GroupKeys`).
     """
 
-    def __init__(self, in_keys=(HIGH_ACTION, NEIGHBOUR_MASK), out_keys=(MEAN_HIGH_ACTION,),
-                 weights_key=None, divide_by_count: bool = False):
+    def __init__(self, in_keys=None, out_keys=None, weights_key=None,
+                 divide_by_count: bool = False, group: str = DEFAULT_GROUP):
         super().__init__()
-        self.in_keys = list(in_keys) + ([weights_key] if weights_key is not None else [])
-        self.out_keys = list(out_keys)
+        k = GroupKeys(group)
+        in_keys = list(in_keys or (k.high_action, k.neighbour_mask))
+        self.in_keys = in_keys + ([weights_key] if weights_key is not None else [])
+        self.out_keys = list(out_keys or (k.mean_high_action,))
         self.weighted = weights_key is not None
         self.divide_by_count = divide_by_count
 
@@ -245,15 +416,17 @@ class StateDecoder(TensorDictModuleBase):
     paper's Eq.; off by default).
 
     in_keys: ``[mean_high_action, observation]`` (+ ``high_action`` with ``own_action_dim``);
-    out_keys: ``[next_observation_pred]``.
+    out_keys: ``[next_observation_pred]``; by default under ``group`` (:class:`GroupKeys`).
     """
 
     def __init__(self, obs_dim: int, high_action_dim: int = 4, hidden: Sequence[int] = (128, 128),
-                 own_action_dim: int = 0, in_keys=(MEAN_HIGH_ACTION, OBS),
-                 out_keys=(NEXT_OBS_PRED,)):
+                 own_action_dim: int = 0, in_keys=None, out_keys=None,
+                 group: str = DEFAULT_GROUP):
         super().__init__()
-        self.in_keys = list(in_keys) + ([HIGH_ACTION] if own_action_dim else [])
-        self.out_keys = list(out_keys)
+        k = GroupKeys(group)
+        in_keys = list(in_keys or (k.mean_high_action, k.observation))
+        self.in_keys = in_keys + ([k.high_action] if own_action_dim else [])
+        self.out_keys = list(out_keys or (k.next_observation_pred,))
         self.own_action_dim = own_action_dim
         self.net = make_mlp(high_action_dim + obs_dim + own_action_dim, obs_dim, hidden)
 
@@ -278,8 +451,8 @@ def n_kept(rate: float, n_candidates: int, min_keep: int = 1) -> int:
 
 
 __all__ = [
-    "ACTION", "DYNAMICS_TYPE", "HIGH_ACTION", "MEAN_HIGH_ACTION", "NEIGHBOUR_MASK",
-    "NEXT_OBS_PRED", "OBS", "HighLevelActionEncoder", "MeanHighLevelAction", "Neighbourhood",
-    "StateDecoder", "default_layout", "gather_others", "make_mlp", "mean_over_neighbours",
-    "n_kept", "others_index", "types_from_obs",
+    "ACTION", "DEFAULT_GROUP", "DYNAMICS_TYPE", "HIGH_ACTION", "MEAN_HIGH_ACTION",
+    "NEIGHBOUR_MASK", "NEXT_OBS_PRED", "OBS", "BlockNorm", "GroupKeys", "HighLevelActionEncoder",
+    "MeanHighLevelAction", "Neighbourhood", "StateDecoder", "default_layout", "gather_others",
+    "make_mlp", "mean_over_neighbours", "n_kept", "others_index", "types_from_obs",
 ]
