@@ -297,8 +297,9 @@ def team_qvalue(qvalue, cfg):
     if not isinstance(builder, GlobalStateJointAction):
         from emfac.recipes import RecipeError
 
-        raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global "
-                          f"(the same input for every agent), got {cfg.algo.critic_input!r}")
+        raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global or "
+                          f"global_obs (the same input for every agent), got "
+                          f"{cfg.algo.critic_input!r}")
     # one critic for the team: every actor follows dQ/da_i of that one Q, so the actor step
     # keeps the gradient of every slot of the joint action (MADDPG's per-critic masking is
     # for one critic per agent)

@@ -96,6 +96,21 @@ def test_agent_global_input_is_own_obs_own_action_state_then_the_others():
     assert net.share_params and not net.agent_id
 
 
+@pytest.mark.parametrize("recipe", ["matd3_3v3", "hatd3_3v3"])
+def test_global_obs_input_is_the_state_every_observation_and_the_joint_action(recipe):
+    """``global_obs``: [s, o_1..o_n, a_1..a_n], the same row for every agent (a team critic
+    takes it)."""
+    torch.manual_seed(0)
+    trainer = _trainer(recipe, ["algo.critic_input=global_obs"])
+    td = _batch(trainer)
+    obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
+    row = torch.cat([state, obs.flatten(-2), act.flatten(-2)], -1)
+    builder = trainer.qvalue[0]
+    torch.testing.assert_close(builder.build(td), row.unsqueeze(1).expand(-1, 3, -1))
+    assert builder.out_dim == row.shape[-1]
+    trainer.update(td)  # the loss (per-agent or team critic) runs on it
+
+
 def test_type_onehot_reads_the_observation_type():
     from emfac.modules.mlp import TypeOneHot
 

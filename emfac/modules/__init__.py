@@ -5,6 +5,7 @@ from emfac.modules.critic_inputs import (
     AgentGlobalState,
     CriticInputBuilder,
     GlobalStateJointAction,
+    GlobalStateJointObs,
     LocalObsAction,
 )
 from emfac.modules.critics import STATE_ACTION_VALUE, make_qvalue
@@ -16,6 +17,7 @@ __all__ = [
     "AgentGlobalState",
     "CriticInputBuilder",
     "GlobalStateJointAction",
+    "GlobalStateJointObs",
     "LocalObsAction",
     "PerAgentLinear",
     "PerAgentMLP",

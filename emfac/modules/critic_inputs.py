@@ -8,6 +8,7 @@ Each builder reads the transition and writes ``("defenders", "critic_input")`` o
 |----------|-----------------------------------------|-------------------------|
 | `local`  | own observation, own action             | obs_dim + act_dim       |
 | `global` | global ``"state"``, joint action        | state_dim + n * act_dim |
+| `global_obs` | ``"state"``, every observation, joint action | state_dim + n * (obs_dim + act_dim) |
 | `agent_global` | own obs and action, ``"state"``, the others' actions | obs_dim + state_dim + n * act_dim |
 """
 from __future__ import annotations
@@ -69,8 +70,12 @@ class GlobalStateJointAction(CriticInputBuilder):
         self.own_action_gradient = own_action_gradient  # False for one team critic (HARL)
         self.out_dim = info["state_dim"] + self.n * info["action_dim"]
 
+    def context(self, td) -> torch.Tensor:
+        """What every critic sees besides the joint action: ``(*B, out_dim - n * act_dim)``."""
+        return td.get("state")
+
     def build(self, td):
-        state = td.get("state")
+        state = self.context(td)
         action = td.get(ACTION)
         n = self.n
         if action.requires_grad and self.own_action_gradient:
@@ -87,6 +92,22 @@ class GlobalStateJointAction(CriticInputBuilder):
         joint = action.flatten(-2)  # (*B, n*act)
         x = torch.cat([state, joint], -1).unsqueeze(-2)
         return x.expand(*x.shape[:-2], n, x.shape[-1])
+
+
+class GlobalStateJointObs(GlobalStateJointAction):
+    """``global`` with every agent's observation beside the state: ``[s, o_1..o_n, a_1..a_n]``,
+    the same for every agent, so a team critic (HADDPG, HATD3) can use it. The observations
+    hold each target's bearing in the defender's own frame, which the world-frame state leaves
+    the critic to work out (HARL's environment state for MPE is the joint observation).
+    """
+
+    def __init__(self, info: dict, own_action_gradient: bool = True):
+        super().__init__(info, own_action_gradient)
+        self.in_keys = ["state", OBS, ACTION]
+        self.out_dim += self.n * info["obs_dim"]
+
+    def context(self, td) -> torch.Tensor:
+        return torch.cat([td.get("state"), td.get(OBS).flatten(-2)], -1)
 
 
 class AgentGlobalState(CriticInputBuilder):
@@ -124,4 +145,5 @@ class AgentGlobalState(CriticInputBuilder):
 
 CRITIC_INPUTS.register("local")(lambda info, cfg: LocalObsAction(info))
 CRITIC_INPUTS.register("global")(lambda info, cfg: GlobalStateJointAction(info))
+CRITIC_INPUTS.register("global_obs")(lambda info, cfg: GlobalStateJointObs(info))
 CRITIC_INPUTS.register("agent_global")(lambda info, cfg: AgentGlobalState(info))
