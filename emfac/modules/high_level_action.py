@@ -36,6 +36,8 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+DEFAULT_GROUP = "defenders"  # this game's agent group
+
 
 @dataclass(frozen=True)
 class GroupKeys:
@@ -46,7 +48,7 @@ class GroupKeys:
     ``in_keys``/``out_keys`` from it; explicit ``in_keys``/``out_keys`` still win.
     """
 
-    group: str = "defenders"
+    group: str = DEFAULT_GROUP
 
     def key(self, name: str) -> tuple[str, str]:
         return (self.group, name)
@@ -66,7 +68,6 @@ class GroupKeys:
     reward_pred = property(lambda self: self.key("reward_pred"))
 
 
-DEFAULT_GROUP = "defenders"
 _KEYS = GroupKeys(DEFAULT_GROUP)
 OBS = _KEYS.observation
 ACTION = _KEYS.action
