@@ -149,10 +149,6 @@ def test_game_defaults_equal_the_reference(game_batch, radius):
     spelt = Neighbourhood(5, 9, 3, distance=0, radius=radius, far_distance=5.0,
                           group="defenders")
     assert torch.equal(spelt.mask(obs), nb.mask(obs)) and torch.equal(spelt.own(obs), nb.own(obs))
-    # and the call sites' older positional form (n, layout, radius, far_distance)
-    old = Neighbourhood(5, env.obs_layout, radius, 5.0)
-    assert old.other_dim == 3 and old.radius == nb.radius
-    assert torch.equal(old.mask(obs), nb.mask(obs))
     # Eq. L2 on the reference's dense weights
     dec = RewardDecoder(env.obs_dim, 2, hidden=[32])
     reward = roll["next", *D.key("reward")]

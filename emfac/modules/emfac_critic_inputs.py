@@ -97,7 +97,8 @@ class EMFACComponents(nn.Module):
         self.options = o
         self.n_agents, self.obs_dim, self.action_dim = n_agents, obs_dim, action_dim
         h = self.high_action_dim = int(o["high_action_dim"])
-        self.neighbourhood = Neighbourhood(n_agents, layout, o["neighbour_radius"], far_distance)
+        self.neighbourhood = Neighbourhood(n_agents, layout, radius=o["neighbour_radius"],
+                                           far_distance=far_distance)
         self.encoder = HighLevelActionEncoder(action_dim, h, hidden=o["encoder_hidden"],
                                               type_encoding=o["type_encoding"])
         self.state_decoder = StateDecoder(obs_dim, h, o["decoder_hidden"],

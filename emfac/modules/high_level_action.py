@@ -190,17 +190,10 @@ class Neighbourhood:
     ``mode`` is ``"distance"``, ``"mask_key"`` or ``"all"``.
     """
 
-    def __init__(self, n_agents: int, layout=None, other_dim: int = OTHER_DIM, *legacy,
+    def __init__(self, n_agents: int, layout=None, other_dim: int = OTHER_DIM, *,
                  distance: int | Callable[[torch.Tensor], torch.Tensor] | None = 0,
                  radius: float | None = None, far_distance: float | None = 5.0,
                  mask_key=None, group: str = DEFAULT_GROUP):
-        if legacy:
-            # the signature before other_dim: Neighbourhood(n, layout, radius, far_distance);
-            # four positional arguments are unambiguous, so old call sites keep working
-            if len(legacy) != 1 or radius is not None:
-                raise TypeError("Neighbourhood(n_agents, layout, other_dim, *, distance=..., "
-                                "radius=..., far_distance=..., mask_key=..., group=...)")
-            radius, far_distance, other_dim = other_dim, legacy[0], OTHER_DIM
         if isinstance(other_dim, bool) or not isinstance(other_dim, int) or other_dim < 1:
             raise TypeError(f"other_dim must be a positive int, got {other_dim!r}")
         self.n = int(n_agents)

@@ -100,7 +100,8 @@ class MultiTypeMeanFieldInput(CriticInputBuilder):
         super().__init__()
         self.in_keys = [OBS, ACTION]
         self.n_types, self.detach = int(n_types), bool(detach_mean_action)
-        self.neighbourhood = Neighbourhood(n_agents, layout, neighbour_radius, far_distance)
+        self.neighbourhood = Neighbourhood(n_agents, layout, radius=neighbour_radius,
+                                           far_distance=far_distance)
         self.out_dim = obs_dim + action_dim + self.n_types * (action_dim + 1)
 
     @classmethod
