@@ -4,6 +4,8 @@ Success rate, collision rate and test reward are read from the environment's own
 outcome fields (``success_rate``, ``collision_rate``, ``episode_reward``, ``breaches`` at
 the root of ``td["next"]``) at each game's first ``done``, never recomputed here, and
 averaged over ``eval.episodes`` episodes. The rule-based recipe goes through this same code.
+Every environment has ``episode_reward`` (the test reward: the mean over agents of the
+episode return); the other fields are reported only where the environment has them.
 """
 from __future__ import annotations
 
@@ -15,6 +17,17 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from emfac.envs import make_env
 
 METRICS = ("success_rate", "collision_rate", "episode_reward", "breaches")
+# summary name of each outcome field, and of its spread over the episodes (None: no spread)
+SUMMARY = {"success_rate": ("success_rate", "success_rate_std"),
+           "collision_rate": ("collision_rate", "collision_rate_std"),
+           "episode_reward": ("test_reward", "test_reward_std"),
+           "breaches": ("breaches", None)}
+
+
+def outcome_keys(env) -> tuple[str, ...]:
+    """The outcome fields of ``METRICS`` that ``env`` reports (``episode_reward`` always)."""
+    have = env.full_observation_spec.keys()
+    return tuple(k for k in METRICS if k in have)
 
 
 @torch.no_grad()
@@ -26,7 +39,7 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
         env = make_env(cfg, num_envs, seed=int(cfg.eval.seed))
     else:
         env.set_seed(int(cfg.eval.seed))  # the same games at every evaluation
-    values = {k: [] for k in METRICS}
+    values = {k: [] for k in outcome_keys(env)}
     lengths = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(rounds):
@@ -41,8 +54,8 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
                 steps += (~finished).long()
                 new = done & ~finished
                 if new.any():
-                    for k in METRICS:
-                        values[k].append(nxt[k].reshape(num_envs)[new])
+                    for k, got in values.items():
+                        got.append(nxt[k].reshape(num_envs)[new])
                     lengths.append(steps[new].clone())
                     finished |= new
                 if finished.all():
@@ -54,15 +67,10 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
                     f"eval.max_steps={cfg.eval.max_steps} steps"
                 )
     cat = {k: torch.cat(v)[:episodes].double() for k, v in values.items()}
-    out = {
-        "success_rate": cat["success_rate"].mean().item(),
-        "collision_rate": cat["collision_rate"].mean().item(),
-        "test_reward": cat["episode_reward"].mean().item(),
-        "breaches": cat["breaches"].mean().item(),
-        "success_rate_std": cat["success_rate"].std(unbiased=False).item(),
-        "collision_rate_std": cat["collision_rate"].std(unbiased=False).item(),
-        "test_reward_std": cat["episode_reward"].std(unbiased=False).item(),
-        "episode_length": torch.cat(lengths)[:episodes].double().mean().item(),
-        "episodes": episodes,
-    }
+    # means first, then spreads: the order summary.json has always had
+    out = {SUMMARY[k][0]: x.mean().item() for k, x in cat.items()}
+    out.update({SUMMARY[k][1]: x.std(unbiased=False).item()
+                for k, x in cat.items() if SUMMARY[k][1]})
+    out["episode_length"] = torch.cat(lengths)[:episodes].double().mean().item()
+    out["episodes"] = episodes
     return out

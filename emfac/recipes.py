@@ -1,5 +1,9 @@
 """Recipe loader: ``<algo>_<n>v<n>`` = base.yaml + algorithms/<algo>.yaml + scales/<n>v<n>.yaml.
 
+``<algo>_<env>`` = base.yaml + algorithms/<algo>.yaml + envs/<env>.yaml: another environment
+(``env.name``, ``emfac.envs.ENVS``) with the trainer sizes that suit it. Its ``env.kwargs``
+replace base.yaml's, which are the perimeter-defense game's.
+
 A scale file may also be a variant of a scale, ``<n>v<n>_<variant>`` (the learning ladder's
 ``1v1_velocity``, ``1v1_rate``): it must exist as ``scales/<n>v<n>_<variant>.yaml``.
 
@@ -61,23 +65,51 @@ def scales() -> list[str]:
     return sorted(files, key=lambda s: (int(s.split("v")[0]), s))
 
 
+def environments() -> list[str]:
+    """The environment files, ``recipes/envs/<env>.yaml``."""
+    return sorted(p.stem for p in (recipes_dir() / "envs").glob("*.yaml"))
+
+
+# the parts an environment other than the perimeter-defense game can serve: an actor on
+# the raw observation and a critic on the observation or the state (the others read the
+# game's observation layout, dynamics types or scripted attackers)
+GENERIC_PARTS = {"actor": ("mlp",), "critic_input": ("local", "global"), "aux_losses": ([],)}
+
+
+def generic_algorithms() -> list[str]:
+    """The algorithms that run on any environment of ``emfac.envs.ENVS``."""
+    base = OmegaConf.load(recipes_dir() / "base.yaml").algo
+    out = []
+    for a in algorithms():
+        algo = OmegaConf.merge(base, OmegaConf.load(recipes_dir() / "algorithms" / f"{a}.yaml").algo)
+        values = OmegaConf.to_container(algo)
+        if all(values[k] in ok for k, ok in GENERIC_PARTS.items()):
+            out.append(a)
+    return out
+
+
 def list_recipes() -> list[str]:
-    return [f"{a}_{s}" for a in algorithms() for s in scales()]
+    return ([f"{a}_{s}" for a in algorithms() for s in scales()]
+            + [f"{a}_{e}" for e in environments() for a in generic_algorithms()])
 
 
 def split_name(name: str) -> tuple[str, str]:
-    """``matd3_10v10`` -> (``matd3``, ``10v10``); a bare algorithm gets the default scale."""
+    """``matd3_10v10`` -> (``matd3``, ``10v10``), ``itd3_pendulum`` -> (``itd3``,
+    ``pendulum``); a bare algorithm gets the default scale."""
     algos = algorithms()
     if name in algos:
         return name, DEFAULT_SCALE
     for algo in sorted(algos, key=len, reverse=True):
         if name.startswith(algo + "_"):
             scale = name[len(algo) + 1:]
+            if scale in environments():
+                return algo, scale
             m = SCALE_RE.match(scale)
             if not m:
                 raise RecipeError(
                     f"recipe {name!r}: scale {scale!r} is not of the form <n>v<n> (e.g. 5v5)"
-                    " or <n>v<n>_<variant> (e.g. 1v1_velocity)"
+                    " or <n>v<n>_<variant> (e.g. 1v1_velocity), nor an environment file ("
+                    f"{', '.join(environments())})"
                 )
             if m.group(3) and scale not in scales():
                 variants = [s for s in scales() if "_" in s]
@@ -93,7 +125,7 @@ def split_name(name: str) -> tuple[str, str]:
                 )
             return algo, scale
     raise RecipeError(
-        f"unknown recipe {name!r}: expected <algo>_<n>v<n> with algo one of "
+        f"unknown recipe {name!r}: expected <algo>_<n>v<n> or <algo>_<env> with algo one of "
         f"{', '.join(algos)} (see `emfac recipes`)"
     )
 
@@ -134,12 +166,23 @@ def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
     cfg = _merge(cfg, _load(root / "algorithms" / f"{algo}.yaml", recipe), recipe,
                  f"algorithms/{algo}.yaml")
     scale_file = root / "scales" / f"{scale}.yaml"
-    if scale_file.exists():
+    if scale in environments():
+        cfg = _merge_env_file(cfg, root / "envs" / f"{scale}.yaml", recipe)
+    elif scale_file.exists():
         cfg = _merge(cfg, _load(scale_file, recipe), recipe, f"scales/{scale}.yaml")
     else:
         cfg = _merge(cfg, {"env": {"n_defenders": int(scale.split("v")[0])}}, recipe, scale)
     cfg.recipe = recipe
     return apply_overrides(cfg, overrides)
+
+
+def _merge_env_file(cfg: DictConfig, path: Path, recipe: str) -> DictConfig:
+    """Merge ``envs/<env>.yaml``; its ``env.kwargs`` (none: empty) replace base.yaml's."""
+    env_file = _load(path, recipe)
+    kwargs = OmegaConf.select(env_file, "env.kwargs", default=None)
+    cfg.env.kwargs = OmegaConf.create(OmegaConf.to_container(kwargs) if kwargs else {})
+    OmegaConf.set_struct(cfg.env.kwargs, False)
+    return _merge(cfg, env_file, recipe, f"envs/{path.name}")
 
 
 def apply_overrides(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
@@ -181,6 +224,12 @@ def validate(cfg: DictConfig) -> None:
     need(0 < t.tau <= 1, f"trainer.tau must be in (0, 1], got {t.tau}")
     need(isinstance(cfg.seed, int), f"seed must be an integer, got {cfg.seed!r}")
     need(cfg.algo.policy_delay >= 1, "algo.policy_delay must be >= 1")
+    from emfac.envs import ENVS  # torch-free; imported here, as emfac.envs imports this module
+
+    need(cfg.env.name in ENVS,
+         f"unknown env.name {cfg.env.name!r}; known: {', '.join(ENVS)}")
+    need(cfg.env.name == "perimeter_defense" or cfg.env.task,
+         f"env.name={cfg.env.name} needs an env.task")
 
 
 def load_run_config(run_dir: Path, overrides: Sequence[str] = ()) -> DictConfig:

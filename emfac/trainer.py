@@ -27,8 +27,8 @@ from torchrl.objectives import SoftUpdate
 
 import emfac.losses
 import emfac.modules  # noqa: F401  (registers actors and critic inputs)
-from emfac.envs import env_info, make_env
-from emfac.evaluate import evaluate
+from emfac.envs import env_entry, env_info, make_env
+from emfac.evaluate import evaluate, outcome_keys
 from emfac.modules.critics import make_qvalue
 from emfac.recipes import RecipeError
 from emfac.registry import ACTOR_UPDATES, ACTORS, AUX_LOSSES, LOSSES
@@ -170,6 +170,7 @@ class Trainer:
         self.reference = None  # the rule-based defence on the same games (reference_eval)
         self.env = make_env(cfg, int(cfg.env.num_envs), seed=int(cfg.seed))
         self.info = env_info(self.env)
+        self.outcomes = outcome_keys(self.env)  # the episode outcomes this env reports
         self.actor = ACTORS.get_or_raise(cfg.algo.actor)(self.info, cfg)
         self.learn = bool(cfg.algo.learn)
         if self.learn:
@@ -400,9 +401,7 @@ class Trainer:
             for batch in collector:
                 done = batch.get(("next", "done")).squeeze(-1)
                 if done.any():
-                    nxt = batch["next"]
-                    window.add(nxt["success_rate"][done], nxt["collision_rate"][done],
-                               nxt["episode_reward"][done])
+                    window.add(batch["next"], done, self.outcomes)
                     self.episodes += int(done.sum())
                 self.buffer.extend(batch)
                 before = self.frames
@@ -434,8 +433,8 @@ class Trainer:
                     }
                     if do_eval:
                         ev = evaluate(self.actor, cfg, env=self._eval_env())
-                        row.update(eval_success_rate=ev["success_rate"],
-                                   eval_collision_rate=ev["collision_rate"],
+                        row.update(eval_success_rate=ev.get("success_rate"),
+                                   eval_collision_rate=ev.get("collision_rate"),
                                    eval_test_reward=ev["test_reward"])
                         self.last_eval = ev
                         if bar is not None:
@@ -465,6 +464,8 @@ class Trainer:
         None where the environment has no rule-based policy. The torch RNG is left as it was,
         so a run trains the same with or without this reference.
         """
+        if env_entry(self.cfg).rule_based is None:
+            return None
         if self.reference is None and self.cfg.algo.actor != "rule_based":
             try:
                 with torch.random.fork_rng(devices=[]):
@@ -496,17 +497,24 @@ class Trainer:
         return summary
 
 
+# the training-episode outcomes in metrics.csv, from the env's outcome fields at each end
+TRAIN_COLUMNS = {"success_rate": "train_success_rate", "collision_rate": "train_collision_rate",
+                 "episode_reward": "train_reward"}
+
+
 class _Window:
     """Training-episode outcomes and losses since the last metrics row."""
 
     def __init__(self):
-        self.s, self.c, self.r, self.la, self.lc = [], [], [], [], []
+        self.outcomes = {k: [] for k in TRAIN_COLUMNS}  # an env without one leaves it empty
+        self.la, self.lc = [], []
         self.aux = {}  # the auxiliary losses' outputs (e.g. the representation losses)
 
-    def add(self, s, c, r):
-        self.s.append(s.flatten())
-        self.c.append(c.flatten())
-        self.r.append(r.flatten())
+    def add(self, nxt, done, keys):
+        """The outcome fields ``keys`` of ``nxt`` (batch ``(E, T)``) where ``done``."""
+        for k in TRAIN_COLUMNS:
+            if k in keys:
+                self.outcomes[k].append(nxt[k][done].flatten())
 
     def losses(self, out):
         self.lc.append(out["loss_critic"])
@@ -519,8 +527,8 @@ class _Window:
     def pop(self) -> dict:
         m = lambda xs: torch.stack(xs).float().mean().item() if xs else None
         c = lambda xs: torch.cat(xs).float().mean().item() if xs else None
-        out = {"train_success_rate": c(self.s), "train_collision_rate": c(self.c),
-               "train_reward": c(self.r), "loss_actor": m(self.la), "loss_critic": m(self.lc),
+        out = {**{col: c(self.outcomes[k]) for k, col in TRAIN_COLUMNS.items()},
+               "loss_actor": m(self.la), "loss_critic": m(self.lc),
                **{k: m(v) for k, v in self.aux.items()}}
         self.__init__()
         return out
@@ -546,9 +554,15 @@ class _Progress:
         self.fields = {"eval": "-", "train": "-", "rate": "", "eta": "warming up"}
 
     def evaluated(self, ev: dict, ref: dict | None) -> None:
+        head = f"eval at {self.t.frames} frames ({_duration(self.t.wall_time)}): "
+        if "success_rate" not in ev:  # another environment: its return is the measure
+            self.fields["eval"] = f"return {ev['test_reward']:.1f}"
+            self.bar.write(head + f"return {ev['test_reward']:.2f} "
+                           f"(+- {ev['test_reward_std']:.2f})", file=sys.stderr)
+            return
         self.fields["eval"] = f"{ev['success_rate']:.2f}" + (
             f" (rule-based {ref['success_rate']:.2f})" if ref else "")
-        line = (f"eval at {self.t.frames} frames ({_duration(self.t.wall_time)}): "
+        line = (head +
                 f"success {ev['success_rate']:.3f}, collisions {ev['collision_rate']:.4f}, "
                 f"reward {ev['test_reward']:.2f}")
         if ref:
@@ -557,7 +571,8 @@ class _Progress:
         self.bar.write(line, file=sys.stderr)
 
     def row(self, row: dict) -> None:
-        self.fields["train"] = _short(row["train_success_rate"])
+        key = "success_rate" if "success_rate" in self.t.outcomes else "episode_reward"
+        self.fields["train"] = _short(row[TRAIN_COLUMNS[key]])
         self.fields["rate"] = f"{row['fps']:.0f} fr/s {row['ups']:.0f} up/s"
 
     def advance(self, n: int, learning: bool) -> None:
@@ -592,11 +607,17 @@ def _duration(seconds: float) -> str:
 def summary_text(summary: dict, reference: dict | None = None) -> str:
     """The few lines a person reads at the end of ``emfac train`` (summary.json has it all)."""
     run = summary["run_dir"]
+    if "success_rate" in summary:
+        result = (f"  evaluation, {summary['episodes']} games: success "
+                  f"{summary['success_rate']:.3f}, collisions {summary['collision_rate']:.4f}, "
+                  f"reward {summary['test_reward']:.2f}")
+    else:  # another environment: the mean episode return
+        result = (f"  evaluation, {summary['episodes']} episodes: return "
+                  f"{summary['test_reward']:.2f} (+- {summary['test_reward_std']:.2f})")
     lines = [
         (f"{summary['recipe']} (seed {summary['seed']}): {summary['frames']} frames, "
          f"{summary['updates']} updates, {_duration(summary['wall_time_s'])} of training"),
-        (f"  evaluation, {summary['episodes']} games: success {summary['success_rate']:.3f}, "
-         f"collisions {summary['collision_rate']:.4f}, reward {summary['test_reward']:.2f}"),
+        result,
     ]
     if reference:
         lines.append(

@@ -1,16 +1,20 @@
 # Defaults every recipe starts from: the paper's hyperparameter table, except where a measured
 # setting learns better (each marked "paper:", with the paper's value one override away;
 # docs/learning.md has the measurements).
-# A recipe is base.yaml <- algorithms/<algo>.yaml <- scales/<n>v<n>.yaml <- key=value overrides,
-# merged in OmegaConf struct mode: a key that is not declared here is an error.
-recipe: ???            # filled by the loader: <algo>_<n>v<n>
+# A recipe is base.yaml <- algorithms/<algo>.yaml <- scales/<n>v<n>.yaml (or envs/<env>.yaml)
+# <- key=value overrides, merged in OmegaConf struct mode: a key that is not declared here is
+# an error.
+recipe: ???            # filled by the loader: <algo>_<n>v<n> or <algo>_<env>
 seed: 0
 
 env:
-  n_defenders: 5
+  name: perimeter_defense  # emfac.envs.ENVS: perimeter_defense | gym | mpe | vmas
+  task: null           # the task within gym/mpe/vmas (Pendulum-v1, simple_spread_v4, navigation)
+  n_defenders: 5       # agents in the group (1 for gym)
   n_attackers: null    # null: as many attackers as defenders
   num_envs: 64         # parallel games in one batched PerimeterDefenseEnv
-  kwargs:              # passed to PerimeterDefenseEnv(**kwargs); open (not struct)
+  kwargs:              # passed to PerimeterDefenseEnv(**kwargs); open (not struct); an
+                       # envs/<env>.yaml replaces them with its own (the task's arguments)
     action_repeat: 4   # each action held for 4 steps of dt (decisions at 5 Hz); paper: 1
                        # (docs/learning.md: the velocity types learn only with it)
 
