@@ -195,7 +195,7 @@ class SequentialActorUpdate:
                 # the one row every agent's critic sees, built once: (*B, D). (Building the
                 # expanded (*B, n, D) and taking a row costs an (*B, n, D) zero-fill and sum in
                 # every backward: 3x the whole step at 20 per side.)
-                x = torch.cat([td.get("state"), joint.flatten(-2)], -1)
+                x = torch.cat([builder.context(td), joint.flatten(-2)], -1)
                 if isinstance(inner, TeamHead):
                     return inner.net(x).squeeze(-1)
                 if isinstance(inner, PerAgentMLP):
@@ -213,7 +213,7 @@ class SequentialActorUpdate:
     def value_fn(self, net, td):
         """``(joint, k) -> Q_k(s, joint)`` for one round (inside the critic's ``to_module``).
 
-        Team critic on ``global`` inputs: the first layer's state part ``W_s s + b`` is the same
+        Team critic on ``global`` (or ``global_obs``) inputs: the first layer's state part ``W_s s + b`` is the same
         for all n steps of a round (the state and the critic do not change), so it is computed
         once; each step then costs the joint-action part and the hidden layers only. Anything
         else: :meth:`agent_value`.
@@ -223,7 +223,7 @@ class SequentialActorUpdate:
         if len(mods) == 2 and isinstance(mods[0], GlobalStateJointAction) \
                 and isinstance(head, TeamHead) and isinstance(head.net[0], nn.Linear):
             first, rest = head.net[0], head.net[1:]
-            state = td.get("state")
+            state = mods[0].context(td)  # the state (and the observations for global_obs)
             S = state.shape[-1]
             with torch.no_grad():
                 c = torch.nn.functional.linear(state, first.weight[:, :S], first.bias)

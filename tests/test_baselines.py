@@ -138,10 +138,11 @@ def test_permutation_changes_unless_fixed():
     assert len(seen) > 1
 
 
+@pytest.mark.parametrize("critic_input", ["global", "global_obs"])
 @pytest.mark.parametrize("loss", ["td3", "td3_team", "ddpg", "ddpg_team"])
-def test_agent_value_is_the_critics_value(loss):
+def test_agent_value_is_the_critics_value(loss, critic_input):
     """The sliced Q_k (per-agent critic) or the team value equals the full critic's output."""
-    trainer = _trainer("hatd3_5v5", [f"algo.loss={loss}"])
+    trainer = _trainer("hatd3_5v5", [f"algo.loss={loss}", f"algo.critic_input={critic_input}"])
     rule = trainer.actor_update
     td = _batch(trainer, 16)
     net, params = rule._critic()
