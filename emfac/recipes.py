@@ -34,6 +34,16 @@ PAPER_OVERRIDES = (
     "algo.exploration_noise=0.1", "algo.policy_noise=0.2", "algo.noise_clip=0.5",
     "env.kwargs.action_repeat=1",
 )
+# and where an algorithm's own recipe differs from the paper
+PAPER_ALGO_OVERRIDES = {
+    "maddpg": ("algo.critic_input=global",),
+    "matd3": ("algo.critic_input=global",),
+}
+
+
+def paper_overrides(algo: str) -> tuple[str, ...]:
+    """The overrides that give ``algo``'s recipe the paper's settings back."""
+    return PAPER_OVERRIDES + PAPER_ALGO_OVERRIDES.get(algo, ())
 
 
 class RecipeError(ValueError):

@@ -25,9 +25,9 @@ def test_every_recipe_resolves(algo, n):
 def test_paper_hyperparameters_are_one_override_away():
     """The paper's table (buffer, batch, gamma, learning rates, noises, networks) is the
     defaults plus PAPER_OVERRIDES; the defaults differ from it only in those keys."""
-    from emfac.recipes import PAPER_OVERRIDES
+    from emfac.recipes import paper_overrides
 
-    cfg = compose("matd3_10v10", list(PAPER_OVERRIDES))
+    cfg = compose("matd3_10v10", list(paper_overrides("matd3")))
     t, a = cfg.trainer, cfg.algo
     assert (t.buffer_size, t.batch_size, t.gamma, t.critic_lr, t.actor_lr, t.tau) == (
         100000, 256, 0.99, 1e-3, 5e-4, 0.005)
@@ -35,10 +35,11 @@ def test_paper_hyperparameters_are_one_override_away():
         0.1, 0.2, [128, 128], "relu")
     assert (a.share_params, a.type_input) == (False, "scalar")
     default = compose("matd3_10v10")
-    changed = {o.split("=")[0] for o in PAPER_OVERRIDES}
+    changed = {o.split("=")[0] for o in paper_overrides("matd3")}
     for key in changed:
         assert OmegaConf.select(default, key) != OmegaConf.select(cfg, key), key
     assert cfg.env.kwargs.action_repeat == 1
+    assert cfg.algo.critic_input == "global"
 
 
 def test_overrides_apply():

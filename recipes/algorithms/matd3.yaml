@@ -1,6 +1,7 @@
-# MATD3: centralised per-agent twin critics over the global state and the joint action.
+# MATD3: centralised per-agent twin critics over the global state and the joint
+# action, seen from each agent (its own observation and action first).
 algo:
   name: matd3
-  critic_input: global
+  critic_input: agent_global  # [o_i, a_i, s, a_-i] (docs/learning.md); paper: global
   loss: td3
   policy_delay: 2
