@@ -80,10 +80,12 @@ def environments() -> list[str]:
     return sorted(p.stem for p in (recipes_dir() / "envs").glob("*.yaml"))
 
 
-# the parts an environment other than the perimeter-defense game can serve: an actor on
-# the raw observation and a critic on the observation or the state (the others read the
-# game's observation layout, dynamics types or scripted attackers)
-GENERIC_PARTS = {"actor": ("mlp",), "critic_input": ("local", "global"), "aux_losses": ([],)}
+# the parts an environment other than the perimeter-defense game can serve: an actor on the
+# raw observation, a critic on the observations, the state and the actions (the others read
+# the game's observation layout, dynamics types or scripted attackers)
+GENERIC_PARTS = {"actor": ("mlp",),
+                 "critic_input": ("local", "global", "global_obs", "agent_global"),
+                 "aux_losses": ([],)}
 
 
 def generic_algorithms() -> list[str]:

@@ -23,6 +23,7 @@ number of agents (MPE's ``N``, VMAS's ``n_agents``; 1 for gymnasium).
 from __future__ import annotations
 
 import importlib
+import warnings
 
 from omegaconf import OmegaConf
 from torchrl.envs import (
@@ -87,6 +88,8 @@ def _check_agents(cfg, env) -> None:
 
 
 def _bad(cfg, e: Exception) -> RecipeError:
+    if isinstance(e, RecipeError):  # already says what went wrong
+        return e
     return RecipeError(f"recipe {cfg.recipe!r}: cannot build {cfg.env.name} task "
                        f"{cfg.env.task!r} with env.kwargs {_kwargs(cfg)}: {e}")
 
@@ -122,8 +125,10 @@ def make_mpe(cfg, num_envs: int, seed: int) -> TransformedEnv:
     def one():
         module = importlib.import_module(f"mpe2.{cfg.env.task}")
         pz = module.parallel_env(**kwargs)
-        return PettingZooWrapper(pz, group_map={GROUP: list(pz.possible_agents)},
-                                 return_state=True, categorical_actions=False)
+        with warnings.catch_warnings():  # one per copy, about a version torchrl was tested on
+            warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
+            return PettingZooWrapper(pz, group_map={GROUP: list(pz.possible_agents)},
+                                     return_state=True, categorical_actions=False)
 
     try:
         env = as_defenders(SerialEnv(num_envs, one))

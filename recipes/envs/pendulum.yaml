@@ -27,8 +27,8 @@ trainer:
   actor_lr: 0.001
   critic_lr: 0.001
 eval:
-  episodes: 10
-  num_envs: 10
+  episodes: 20
+  num_envs: 20
   every_frames: 2000
   max_steps: 200
 checkpoint:

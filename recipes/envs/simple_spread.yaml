@@ -15,7 +15,7 @@ algo:
   policy_noise: 0.2
   noise_clip: 0.5
 trainer:
-  total_frames: 100000
+  total_frames: 200000
   frames_per_batch: 200
   updates_per_batch: 50    # one update per 4 frames
   init_random_frames: 2000
