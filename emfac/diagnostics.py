@@ -38,6 +38,17 @@ def _critic_value(trainer, td) -> torch.Tensor:
     return q.squeeze(-1)
 
 
+def discounted_returns(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``G_t = r_t + gamma (1 - done_t) G_{t+1}`` backwards over the first dim ``(T, ...)``;
+    a step's ``done`` cuts the return after its own reward (the agent is out)."""
+    ret = torch.zeros_like(reward[0])
+    out = torch.empty_like(reward)
+    for t in reversed(range(reward.shape[0])):
+        ret = reward[t] + gamma * (~done[t]).to(reward.dtype) * ret
+        out[t] = ret
+    return out
+
+
 @torch.no_grad()
 def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
     """The critic-fit and action statistics of ``trainer``'s current actor and critic."""
@@ -67,18 +78,13 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
                 break
             td = nxt_root
     T = len(steps)
-    ret = torch.zeros_like(steps[0]["reward"])
-    returns = [None] * T
-    for t in reversed(range(T)):
-        s = steps[t]
-        ret = s["reward"] + gamma * (~s["done"]).float() * ret
-        returns[t] = ret
+    G = discounted_returns(torch.stack([s["reward"] for s in steps]),
+                           torch.stack([s["done"] for s in steps]), gamma)
     live = torch.stack([s["live"] for s in steps])
     heads = torch.zeros_like(live)
     heads[:head] = True
     sel = live & heads
     out = {"games": games, "steps": T, "defender_steps": int(live.sum())}
-    G = torch.stack(returns)
     if trainer.learn:
         Q = torch.stack([s["q"] for s in steps])
         q, g = Q[sel].double(), G[sel].double()
