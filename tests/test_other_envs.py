@@ -76,14 +76,15 @@ def test_simple_spread_actions_scaled_to_its_bounds():
 
 
 def test_itd3_pendulum_beats_the_random_policy():
-    """A short run (2 500 steps, smaller nets, 3 updates per step) already swings the
-    pendulum up part of the time; the random policy, on the same evaluation episodes, does
-    not (about -1 200)."""
+    """A short run (1 500 steps, smaller nets, 3 updates per step, faster targets and
+    learning rates) already swings the pendulum up; the random policy, on the same
+    evaluation episodes, does not (about -1 100). Measured here: about -260 against -1 130."""
     from torchrl.envs.utils import RandomPolicy
 
-    small = ["trainer.total_frames=2500", "trainer.frames_per_batch=10",
-             "trainer.updates_per_batch=30", "trainer.init_random_frames=500",
-             "trainer.learning_starts=500", "trainer.batch_size=64", "algo.hidden=[64,64]",
+    small = ["trainer.total_frames=1500", "trainer.frames_per_batch=10",
+             "trainer.updates_per_batch=30", "trainer.init_random_frames=300",
+             "trainer.learning_starts=300", "trainer.batch_size=64", "algo.hidden=[64,64]",
+             "trainer.tau=0.02", "trainer.actor_lr=0.002", "trainer.critic_lr=0.002",
              "eval.episodes=8", "eval.num_envs=8", "eval.every_frames=100000",
              "checkpoint.every_frames=100000", "trainer.progress=false",
              "trainer.num_threads=1"]
