@@ -37,7 +37,7 @@ PAPER_OVERRIDES = (
 # and where an algorithm's own recipe differs from the paper
 PAPER_ALGO_OVERRIDES = {
     "maddpg": ("algo.critic_input=global",),
-    "matd3": ("algo.critic_input=global",),
+    "matd3": ("algo.critic_input=global", "algo.action_penalty=0.0"),
 }
 
 
