@@ -42,6 +42,10 @@ def load_run(run_dir: Path, overrides=()):
 
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir, overrides)
+    if cfg.env.name != "perimeter_defense":
+        # the exported policy's spec, its fault checks and the replay are the game's
+        raise RecipeError(f"{run_dir}: export and replay play the perimeter-defense game; "
+                          f"this run trained on env.name={cfg.env.name!r}")
     ckpt = run_dir / "checkpoints" / "last.pt"
     if not ckpt.exists():
         raise RecipeError(f"{run_dir}: no checkpoints/last.pt")

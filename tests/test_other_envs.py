@@ -42,6 +42,9 @@ def test_env_recipe_trains_and_evaluates(recipe, capsys):
     assert main(["eval", str(run)]) == 0
     again = json.loads((run / "eval_summary.json").read_text())
     assert again["test_reward"] == pytest.approx(on_disk["test_reward"])  # same episodes
+    # the game-only commands say so instead of failing inside the game's code
+    assert main(["export", str(run), "--format", "torchscript"]) == 2
+    assert "perimeter-defense game" in capsys.readouterr().err
 
 
 def test_env_group_keys_scaled_actions_and_truncation():
