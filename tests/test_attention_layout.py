@@ -17,6 +17,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from test_emfac_modules import one_thread  # noqa: F401  (autouse: one torch thread)
 from torch import nn
 
 from emfac.modules.attention import (
@@ -39,15 +40,6 @@ from emfac.modules.high_level_action import (
 ROOT = Path(__file__).resolve().parent.parent
 D = GroupKeys("defenders")
 A = GroupKeys("agents")
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors on a shared machine: extra threads only contend."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 # -- an independent reference of the game's behaviour, in plain torch ----------------------------
