@@ -31,8 +31,11 @@ _SMOKE = ["env.num_envs=2", "trainer.frames_per_batch=64", "trainer.init_random_
 BUDGETS = {
     "smoke": {"scales": [2], "seeds": [0], "frames": 192, "overrides": _SMOKE, "big_scale": 3,
               "sweep_seeds": [0], "dims": [2, 4], "rates": [0.0, 0.3]},
-    "local": {"scales": [5, 10], "seeds": [0, 1, 2], "frames": 60_000,
-              "overrides": ["eval.every_frames=10000"], "big_scale": 10,
+    # the length the 5v5 curves need to flatten at the defaults (docs/learning.md): ~23 000
+    # updates, 10-40 minutes of one core per run here, so the grid spans several sessions
+    # (the job store resumes it)
+    "local": {"scales": [5, 10], "seeds": [0, 1, 2], "frames": 393_216,
+              "overrides": ["eval.every_frames=40960"], "big_scale": 10,
               "sweep_seeds": [0, 1], "dims": [2, 4, 8, 12], "rates": [0.0, 0.3, 0.6, 1.0]},
     "paper": {"scales": [10, 20, 30, 50], "seeds": [0, 1, 2, 3, 4], "frames": 1_000_000,
               "overrides": [], "big_scale": 20, "sweep_seeds": [0, 1, 2, 3, 4],
