@@ -110,7 +110,7 @@ def test_radius_neighbourhood():
     g = torch.Generator().manual_seed(1)
     obs, _ = synthetic_obs(16, 4, g)
     nb = Neighbourhood(4, default_layout(4), radius=1.0)
-    assert torch.equal(nb.mask(obs), nb.triples(obs)[..., 0] <= 1.0)
+    assert torch.equal(nb.mask(obs), nb.blocks(obs)[..., 0] <= 1.0)
 
 
 # -- top-k --------------------------------------------------------------------------------------
@@ -200,7 +200,7 @@ def test_attention_learns_the_two_nearest_others():
     B, n = 512, 6
     obs, _ = synthetic_obs(B, n, g)
     nb = Neighbourhood(n, default_layout(n))
-    tri = nb.triples(obs)
+    tri = nb.blocks(obs)
     nearest = tri[..., 0].topk(2, -1, largest=False).indices  # (B, n, 2)
     yaw = tri[..., 2].gather(-1, nearest)
     reward = yaw.sum(-1, keepdim=True)
@@ -439,7 +439,7 @@ def test_attention_scores_equal_the_scorer_on_each_pair():
     c = components(n)
     obs, _ = synthetic_obs(8, n, torch.Generator().manual_seed(3))
     nb = c.neighbourhood
-    tri, own = nb.triples(obs), nb.own(obs)
+    tri, own = nb.blocks(obs), nb.own(obs)
     want = torch.stack([torch.stack([c.attention.scorer(torch.cat([tri[:, i, k], own[:, i]], -1))
                                      .squeeze(-1) for k in range(n - 1)], -1)
                         for i in range(n)], -2)

@@ -18,6 +18,7 @@ from typing import ClassVar
 import torch
 from tensordict.nn import TensorDictModuleBase
 
+from emfac.modules.high_level_action import gather_others
 from emfac.registry import CRITIC_INPUTS
 
 OBS = ("defenders", "observation")
@@ -126,19 +127,14 @@ class AgentGlobalState(CriticInputBuilder):
     def __init__(self, info: dict):
         super().__init__()
         self.in_keys = [OBS, "state", ACTION]
-        n = self.n = info["n_agents"]
-        self.out_dim = info["obs_dim"] + info["state_dim"] + n * info["action_dim"]
-        # row i lists the other agents in index order: others[i] = [0..n-1] without i
-        others = torch.arange(n).expand(n, n)[~torch.eye(n, dtype=torch.bool)].view(n, n - 1)
-        # a plain attribute, not a buffer: the losses copy buffers into their (soft-updated)
-        # target parameters, and an index is not a parameter
-        self.others = others
+        self.n = info["n_agents"]
+        self.out_dim = info["obs_dim"] + info["state_dim"] + self.n * info["action_dim"]
 
     def build(self, td):
         obs, state, action = td.get(OBS), td.get("state"), td.get(ACTION)
         n = self.n
         rest = action.detach() if action.requires_grad else action
-        rest = rest[..., self.others.to(action.device), :].flatten(-2)  # (*B, n, (n-1) act)
+        rest = gather_others(rest, n).flatten(-2)  # (*B, n, (n-1) act), j != i in index order
         s = state.unsqueeze(-2).expand(*state.shape[:-1], n, state.shape[-1])
         return torch.cat([obs, action, s, rest], -1)
 

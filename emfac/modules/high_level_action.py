@@ -234,10 +234,6 @@ class Neighbourhood:
         """``(*B, n, o)`` -> ``(*B, n, n-1, w)``: the other agents' blocks (a view)."""
         return obs[..., self.others].unflatten(-1, (self.n - 1, self.other_dim))
 
-    def triples(self, obs: torch.Tensor) -> torch.Tensor:
-        """This game's name for :meth:`blocks` (distance, relative pitch, relative yaw)."""
-        return self.blocks(obs)
-
     def own(self, obs: torch.Tensor) -> torch.Tensor:
         """Everything that is not about another agent (self, target, extras): ``(*B, n, o - w(n-1))``."""
         sl = self.others
