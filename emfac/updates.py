@@ -213,10 +213,10 @@ class SequentialActorUpdate:
     def value_fn(self, net, td):
         """``(joint, k) -> Q_k(s, joint)`` for one round (inside the critic's ``to_module``).
 
-        Team critic on ``global`` (or ``global_obs``) inputs: the first layer's state part ``W_s s + b`` is the same
-        for all n steps of a round (the state and the critic do not change), so it is computed
-        once; each step then costs the joint-action part and the hidden layers only. Anything
-        else: :meth:`agent_value`.
+        Team critic on ``global`` (or ``global_obs``) inputs: the first layer's state part
+        ``W_s s + b`` is the same for all n steps of a round (the state and the critic do not
+        change), so it is computed once; each step then costs the joint-action part and the
+        hidden layers only. Anything else: :meth:`agent_value`.
         """
         mods = list(net.module) if hasattr(net, "module") else [net]
         head = getattr(mods[-1], "module", mods[-1])
