@@ -11,12 +11,12 @@
 * ``topk_softmax`` / ``TopKAttention``: keep the ``n_kept(k, n-1)`` highest-scoring
   neighbours and softmax over the kept scores only; every other weight is exactly 0.
 * ``AttentionWeightedObservation``: s_hat_i = (s_i-other, s_i-agent * w'_i).
+* ``NoGrad``: runs a module trained elsewhere inside another network (a critic) without
+  registering its parameters there and without any gradient reaching them.
 
 Every module's default keys are ``(group, name)`` (:class:`GroupKeys`): the group of the
 neighbourhood for the modules that take one, ``group=`` (default ``"defenders"``) for the
 others.
-* ``NoGrad``: runs a module trained elsewhere inside another network (a critic) without
-  registering its parameters there and without any gradient reaching them.
 
 See docs/emfac.md for the equations and the choices where the paper is loose.
 """
