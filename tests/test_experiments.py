@@ -79,6 +79,19 @@ def test_experiments_sharing_a_job_store_train_a_run_once(tmp_path):
     assert len(_rows(tmp_path / "runtime" / "runtime.csv")) == 1
 
 
+def test_a_part_of_a_grid_trains_the_whole_grid_s_jobs(tmp_path):
+    common = ["budget=smoke", "workers=1", f"jobs={tmp_path / 'store'}", "algos=[itd3]"]
+    run_experiment("main_results", [*common, "seeds=[1]", f"out={tmp_path / 'part'}"])
+    (part,) = (tmp_path / "store").glob("*.json")
+    stamp = part.stat().st_mtime_ns
+    run_experiment("main_results", [*common, "seeds=[0,1]", f"out={tmp_path / 'whole'}"])
+    assert part.stat().st_mtime_ns == stamp  # the part's run is the whole grid's seed 1
+    assert len(list((tmp_path / "store").glob("*.json"))) == 2
+    assert {r["seed"] for r in _rows(tmp_path / "whole" / "curves.csv")} == {"0", "1"}
+    out = run_experiment("main_results", [*common, "scales=[1]", f"out={tmp_path / 'one'}"])
+    assert {r["scale"] for r in _rows(out / "curves.csv")} == {"1"}
+
+
 def test_ray_launcher_runs_a_smoke_experiment(tmp_path):
     pytest.importorskip("ray")
     out = run_experiment("main_results", ["budget=smoke", "launcher=ray", f"out={tmp_path}",

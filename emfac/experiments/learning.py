@@ -152,13 +152,18 @@ _COLS = ["algo", "scale", "seeds", "test_reward_mean", "test_reward_std", "succe
 
 
 def _grid(cfg, out, algos):
-    b = BUDGETS[cfg.budget]
+    """The grid's jobs, run. ``scales`` and ``seeds`` (None: the budget's) pick a part of
+    it: a part trains the same jobs as the whole grid, so a grid too big for one sitting is
+    taken in parts through the job store."""
+    b = dict(BUDGETS[cfg.budget])
+    b["scales"] = list(cfg.scales or b["scales"])
+    seeds = list(cfg.seeds or b["seeds"])
     jobs = [job(a, s, seed, cfg.budget) for s in b["scales"] for a in available(algos)
-            for seed in b["seeds"]]
+            for seed in seeds]
     return b, _run(cfg, jobs, out)
 
 
-@experiment("main_results", {"algos": PAPER_ALGOS})
+@experiment("main_results", {"algos": PAPER_ALGOS, "scales": None, "seeds": None})
 def main_results(cfg, out: Path) -> None:
     """Learning curves (evaluation test reward) of every algorithm at every scale."""
     b, results = _grid(cfg, out, list(cfg.algos))
@@ -176,7 +181,7 @@ def main_results(cfg, out: Path) -> None:
         "![curves](learning_curves.png)\n![success](success_curves.png)"))
 
 
-@experiment("rates", {"algos": PAPER_ALGOS})
+@experiment("rates", {"algos": PAPER_ALGOS, "scales": None, "seeds": None})
 def rates(cfg, out: Path) -> None:
     """Success and collision rates at the end of training, per algorithm and scale."""
     b, results = _grid(cfg, out, list(cfg.algos))
@@ -201,7 +206,7 @@ def rates(cfg, out: Path) -> None:
                                                 "![rates](rates.png)"))
 
 
-@experiment("runtime", {"algos": PAPER_ALGOS})
+@experiment("runtime", {"algos": PAPER_ALGOS, "scales": None, "seeds": None})
 def runtime(cfg, out: Path) -> None:
     """Wall time per algorithm and scale (seconds per 1000 frames, training included)."""
     b, results = _grid(cfg, out, list(cfg.algos))
