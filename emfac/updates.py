@@ -16,6 +16,11 @@ Everything else (critic step, TD3's target smoothing per agent, policy delay, so
 the delayed step) is the trainer's and the loss's, so this file is the whole difference from
 MADDPG/MATD3.
 
+Shared actor (``algo.share_params=true``, HARL's ``share_param``, where every agent's actor
+is the same object): the same round, each step an Adam step of the one shared network on
+agent k's rows, so the network takes n steps per round; the agents not yet updated keep the
+round's first actions, as in HARL.
+
 Per-agent optimiser: the actors are stacked (one tensor per layer, agent on dim 0). The rule
 replaces the trainer's Adam by :class:`SlicewiseAdam`, whose ``step(agent=k)`` updates only
 slice k of every parameter and of its moments, with one step counter per agent: exactly n
@@ -94,13 +99,20 @@ class SlicewiseAdam(torch.optim.Optimizer):
 def agent_forward(mlp: nn.Module, x: torch.Tensor, k: int, n_agents: int) -> torch.Tensor:
     """Agent ``k``'s network of a stacked per-agent MLP on ``x`` ``(*B, in)`` -> ``(*B, out)``.
 
-    For :class:`PerAgentMLP` only slice k of each weight stack is used (1/n of the work);
+    For :class:`PerAgentMLP` only slice k of each weight stack is used (1/n of the work), or
+    the one shared network (``share_params``) on agent k's rows;
     any other per-agent module (TorchRL's ``MultiAgentMLP``) runs for all agents on ``x``
     broadcast to every agent and agent k's output is kept (correct, n times the work).
     """
+    if isinstance(mlp, PerAgentMLP) and mlp.share_params:
+        batch = x.shape[:-1]
+        h = mlp.front(x)
+        if mlp.agent_id:  # agent k's one-hot, as PerAgentMLP.features appends it
+            eye = torch.eye(n_agents, dtype=h.dtype, device=h.device)[k]
+            h = torch.cat([h, eye.expand(*h.shape[:-1], n_agents)], -1)
+        h = mlp.net(h.reshape(1, -1, h.shape[-1]))
+        return h.reshape(*batch, h.shape[-1])
     if isinstance(mlp, PerAgentMLP):
-        if mlp.share_params:
-            raise ValueError("agent_forward: a shared-parameter network has no per-agent slice")
         batch = x.shape[:-1]
         x = mlp.front(x)
         h = x.reshape(1, -1, x.shape[-1])
@@ -144,16 +156,12 @@ class SequentialActorUpdate:
         self.fixed_order = bool(fixed_order)
         self.n = int(trainer.info["n_agents"])
         self.actor_mlp = _actor_mlp(trainer.actor)
-        if getattr(self.actor_mlp, "share_params", False):
-            from emfac.recipes import RecipeError
-
-            raise RecipeError(f"recipe {trainer.cfg.recipe!r}: the sequential (heterogeneous-"
-                              "agent) update needs one actor per agent; set "
-                              "algo.share_params=false")
-        # one Adam per agent slice (see SlicewiseAdam); replaces the joint Adam in place, so the
-        # trainer's checkpoints save and restore it unchanged
-        trainer.actor_opt = SlicewiseAdam(trainer.loss.actor_params, self.n,
-                                          lr=float(trainer.cfg.trainer.actor_lr))
+        self.shared = bool(getattr(self.actor_mlp, "share_params", False))
+        if not self.shared:
+            # one Adam per agent slice (see SlicewiseAdam); replaces the joint Adam in place, so
+            # the trainer's checkpoints save and restore it unchanged
+            trainer.actor_opt = SlicewiseAdam(trainer.loss.actor_params, self.n,
+                                              lr=float(trainer.cfg.trainer.actor_lr))
         self.opt = trainer.actor_opt
         self.penalty = float(trainer.cfg.algo.action_penalty)  # as emfac.losses.action_penalty
         self.last_order: list[int] = []
@@ -254,7 +262,10 @@ class SequentialActorUpdate:
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 t.clip(t.loss.actor_params)
-                self.opt.step(agent=k)
+                if self.shared:
+                    self.opt.step()
+                else:
+                    self.opt.step(agent=k)
                 with torch.no_grad():
                     joint[..., k, :] = self.agent_action(obs, k)  # the updated policy's action
                 losses.append(loss.detach())

@@ -62,11 +62,14 @@ def _batch(trainer, size=32):
     return td
 
 
-def test_sequential_update_sees_the_updated_actions(monkeypatch):
+@pytest.mark.parametrize("shared", [False, True])
+def test_sequential_update_sees_the_updated_actions(monkeypatch, shared):
     """Agent 2's loss is evaluated on agent 1's *updated* action: not the buffer's action, not
     the action of agent 1's actor before its step. The critic is constructed:
-    Q_first = -|a_first - 0.9|^2, Q_second = -|a_second - a_first|^2."""
-    trainer = _trainer("hatd3_2v2", ["algo.actor_update=sequential_fixed"])
+    Q_first = -|a_first - 0.9|^2, Q_second = -|a_second - a_first|^2. With one shared actor
+    (HARL's share_param) the same holds, and the shared network takes one step per agent."""
+    trainer = _trainer("hatd3_2v2", ["algo.actor_update=sequential_fixed",
+                                     f"algo.share_params={str(shared).lower()}"])
     rule = trainer.actor_update
     assert isinstance(rule, up.SequentialActorUpdate) and rule.fixed_order
     td = _batch(trainer)
@@ -83,21 +86,33 @@ def test_sequential_update_sees_the_updated_actions(monkeypatch):
 
     monkeypatch.setattr(rule, "value_fn", lambda net, td_: lambda j, k: constructed_q(net, td_, j, k))
     params_before = [p.detach().clone() for p in trainer.loss.actor_params]
+    after_step, real_step = [], rule.opt.step
+
+    def step(**kw):
+        real_step(**kw)
+        with torch.no_grad():
+            after_step.append(rule.actions(obs).clone())
+
+    monkeypatch.setattr(rule.opt, "step", step)
     rule(td)
-    assert rule.last_order == [0, 1]
-    with torch.no_grad():
-        after = rule.actions(obs)
+    assert rule.last_order == [0, 1] and len(after_step) == 2
     # agent 0 saw everyone's current actions
     torch.testing.assert_close(seen[0], before)
-    # agent 1 saw agent 0's updated action and its own current one
-    torch.testing.assert_close(seen[1][..., 0, :], after[..., 0, :])
-    torch.testing.assert_close(seen[1][..., 1, :], before[..., 1, :])
+    # agent 1 saw agent 0's action after agent 0's step and its own current one
+    torch.testing.assert_close(seen[1][..., 0, :], after_step[0][..., 0, :])
+    # (its own: the current actor's; a shared one has moved with agent 0's step)
+    torch.testing.assert_close(seen[1][..., 1, :], after_step[0][..., 1, :])
     assert not torch.allclose(seen[1][..., 0, :], before[..., 0, :])  # stale: would fail
     assert not torch.allclose(seen[1][..., 0, :], td.get(ACTION)[..., 0, :])  # buffer: would fail
+    st = trainer.actor_opt.state[trainer.loss.actor_params[0]]
+    if shared:  # one network, one Adam, one step per agent
+        assert isinstance(trainer.actor_opt, torch.optim.Adam)
+        assert all(p.shape[0] == 1 for p in trainer.loss.actor_params)
+        assert int(st["step"]) == 2
+        return
     # both agents moved, each only on its own slice (agent 0 once, agent 1 once)
     for p0, p in zip(params_before, trainer.loss.actor_params, strict=True):
         assert not torch.equal(p0[0], p[0]) and not torch.equal(p0[1], p[1])
-    st = trainer.actor_opt.state[trainer.loss.actor_params[0]]
     assert st["step"].tolist() == [1, 1]
 
 

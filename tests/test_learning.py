@@ -150,13 +150,6 @@ def test_orthogonal_init_starts_near_the_zero_action():
     assert default.abs().max() > 0.1
 
 
-def test_sequential_update_refuses_shared_actors():
-    from emfac.recipes import RecipeError
-
-    with pytest.raises(RecipeError, match="share_params"):
-        _trainer("hatd3_2v2", ["algo.share_params=true"])
-
-
 @pytest.mark.parametrize("recipe", ["itd3_2v2", "maddpg_2v2"])
 def test_action_penalty_adds_the_mean_squared_action(recipe):
     torch.manual_seed(0)
