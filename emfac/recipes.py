@@ -38,6 +38,7 @@ PAPER_OVERRIDES = (
 PAPER_ALGO_OVERRIDES = {
     "maddpg": ("algo.critic_input=global",),
     "matd3": ("algo.critic_input=global", "algo.action_penalty=0.0"),
+    "hatd3": ("algo.critic_input=global", "algo.loss=td3_team", "algo.action_penalty=0.0"),
 }
 
 

@@ -177,7 +177,7 @@ def test_agent_value_is_the_critics_value(loss, critic_input):
 
 
 def test_team_critic_is_one_network_on_the_team_reward():
-    trainer = _trainer("hatd3_5v5")
+    trainer = _trainer("hatd3_5v5", ["algo.loss=td3_team", "algo.critic_input=global"])
     head = trainer.loss.module.qvalue_network[1].module
     assert isinstance(head, up.TeamHead)
     # one network (the twin dim 2 is TD3's), input = global state + joint action
@@ -297,11 +297,13 @@ def test_recipe_resolves_at_every_scale(algo, n):
     for key in ("hidden", "exploration_noise", "policy_noise", "noise_clip", "type_input"):
         assert cfg.algo[key] == ref.algo[key], key
     assert cfg.trainer == ref.trainer
-    if algo in ("haddpg", "hatd3"):
+    if algo == "haddpg":
         assert cfg.algo.actor_update == "sequential" and cfg.algo.critic_input == "global"
-        assert not cfg.algo.share_params  # one actor per agent: the heterogeneous-agent update
-    if algo == "hatd3":
-        assert cfg.algo.policy_delay == 2
+        assert not cfg.algo.share_params  # one actor per agent: HARL's default
+    if algo == "hatd3":  # one shared actor, per-agent critics (docs/learning.md)
+        assert (cfg.algo.actor_update, cfg.algo.critic_input, cfg.algo.loss) == (
+            "sequential", "agent_global", "td3")
+        assert cfg.algo.share_params and cfg.algo.policy_delay == 2
 
 
 # -- every recipe end to end ------------------------------------------------------------------
@@ -320,10 +322,13 @@ def test_baseline_recipe_end_to_end(algo, n):
     assert 0 <= on_disk["success_rate"] <= 1 and 0 <= on_disk["collision_rate"] <= 1
     assert (trainer.run_dir / "checkpoints" / "last.pt").exists()
     if algo in ("haddpg", "hatd3"):
-        assert isinstance(trainer.actor_opt, up.SlicewiseAdam)
         steps = trainer.actor_opt.state[trainer.loss.actor_params[0]]["step"]
         actor_updates = trainer.updates // trainer.loss.policy_delay
-        assert steps.tolist() == [actor_updates] * n  # every agent once per actor update
+        if trainer.actor_update.shared:  # one network: a step per agent per actor update
+            assert int(steps) == actor_updates * n
+        else:
+            assert isinstance(trainer.actor_opt, up.SlicewiseAdam)
+            assert steps.tolist() == [actor_updates] * n  # every agent once per actor update
     if algo == "emfac_wo_emf":
         comps = trainer.info["emfac"]
         (aux,) = trainer.aux_losses
@@ -334,7 +339,7 @@ def test_baseline_recipe_end_to_end(algo, n):
 
 
 def test_hatd3_resume_restores_the_per_agent_adam():
-    trainer = start_run(compose("hatd3_2v2", FAST + ["run.id=r"]))
+    trainer = start_run(compose("hatd3_2v2", FAST + ["run.id=r", "algo.share_params=false"]))
     trainer.train()
     p0 = trainer.loss.actor_params[0]
     ref = {k: v.clone() for k, v in trainer.actor_opt.state[p0].items()}

@@ -22,24 +22,27 @@ def test_every_recipe_resolves(algo, n):
     assert f"{algo}_{n}v{n}" in list_recipes()
 
 
-def test_paper_hyperparameters_are_one_override_away():
+@pytest.mark.parametrize("algo", ["matd3", "hatd3"])
+def test_paper_hyperparameters_are_one_override_away(algo):
     """The paper's table (buffer, batch, gamma, learning rates, noises, networks) is the
     defaults plus PAPER_OVERRIDES; the defaults differ from it only in those keys."""
     from emfac.recipes import paper_overrides
 
-    cfg = compose("matd3_10v10", list(paper_overrides("matd3")))
+    cfg = compose(f"{algo}_10v10", list(paper_overrides(algo)))
     t, a = cfg.trainer, cfg.algo
     assert (t.buffer_size, t.batch_size, t.gamma, t.critic_lr, t.actor_lr, t.tau) == (
         100000, 256, 0.99, 1e-3, 5e-4, 0.005)
     assert (a.exploration_noise, a.policy_noise, list(a.hidden), a.activation) == (
         0.1, 0.2, [128, 128], "relu")
     assert (a.share_params, a.type_input) == (False, "scalar")
-    default = compose("matd3_10v10")
-    changed = {o.split("=")[0] for o in paper_overrides("matd3")}
+    default = compose(f"{algo}_10v10")
+    changed = {o.split("=")[0] for o in paper_overrides(algo)}
     for key in changed:
         assert OmegaConf.select(default, key) != OmegaConf.select(cfg, key), key
     assert cfg.env.kwargs.action_repeat == 1
-    assert cfg.algo.critic_input == "global"
+    assert cfg.algo.critic_input == "global" and cfg.algo.action_penalty == 0
+    if algo == "hatd3":  # HARL's one team critic
+        assert cfg.algo.loss == "td3_team"
 
 
 def test_overrides_apply():

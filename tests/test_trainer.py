@@ -164,12 +164,13 @@ def test_value_loss_equals_torchrl_td3_loss(algo):
     """The builder-once value loss is TorchRL's TD3Loss.value_loss, number for number."""
     from torchrl.objectives import TD3Loss
 
-    tr = _trainer(algo, 3)
+    team = ["algo.loss=td3_team", "algo.critic_input=global"] if algo == "hatd3" else []
+    tr = _trainer(algo, 3, team)
     _fill(tr)
     m = tr.loss.module
     assert m._split_critic()
     td = tr.buffer.sample()
-    if algo == "hatd3":  # the team critic's targets
+    if team:  # the team critic's targets
         from emfac.updates import add_team_targets
         td = add_team_targets(td)
     torch.manual_seed(5)
