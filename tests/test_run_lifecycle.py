@@ -211,6 +211,26 @@ def test_the_saved_buffer_holds_what_was_collected_not_the_capacity():
     assert len(resumed.buffer) == len(trainer.buffer) == 128
 
 
+def test_a_resumed_buffer_draws_what_the_saved_one_would():
+    """A ring that has wrapped (512 frames into 200): same transitions, same write position,
+    the same minibatch under the same seed."""
+    small = [*TINY, "trainer.buffer_size=200", "trainer.total_frames=512"]
+    trainer = start_run(compose("itd3_2v2", small))
+    trainer.train()
+    resumed = start_run(compose("itd3_2v2", small))
+    resumed.run_dir = trainer.run_dir
+    resumed.load_checkpoint()
+    a, b = trainer.buffer, resumed.buffer
+    assert len(a) == len(b) == 200 and a.obs_written == b.obs_written > 200
+    assert a.transitions._writer._cursor == b.transitions._writer._cursor != 0
+    torch.manual_seed(3)
+    x = a.sample(64)
+    torch.manual_seed(3)
+    y = b.sample(64)
+    for key in x.keys(True, True):
+        assert torch.equal(x.get(key), y.get(key)), key
+
+
 def test_resuming_to_fewer_frames_than_trained_is_refused(capsys):
     run, _ = _interrupted_run()
     config = (run / "config.yaml").read_text()
