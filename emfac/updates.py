@@ -106,10 +106,7 @@ def agent_forward(mlp: nn.Module, x: torch.Tensor, k: int, n_agents: int) -> tor
     """
     if isinstance(mlp, PerAgentMLP) and mlp.share_params:
         batch = x.shape[:-1]
-        h = mlp.front(x)
-        if mlp.agent_id:  # agent k's one-hot, as PerAgentMLP.features appends it
-            eye = torch.eye(n_agents, dtype=h.dtype, device=h.device)[k]
-            h = torch.cat([h, eye.expand(*h.shape[:-1], n_agents)], -1)
+        h = mlp.features(x, agent=k)
         h = mlp.net(h.reshape(1, -1, h.shape[-1]))
         return h.reshape(*batch, h.shape[-1])
     if isinstance(mlp, PerAgentMLP):
@@ -177,7 +174,7 @@ class SequentialActorUpdate:
         return self.t.actor(self._td_obs(obs)).get(ACTION)
 
     def agent_action(self, obs: torch.Tensor, k: int) -> torch.Tensor:
-        """Agent k's action from its own actor slice, ``(*B, act)``."""
+        """Agent k's action from its own actor slice (or the shared actor), ``(*B, act)``."""
         return agent_forward(self.actor_mlp, obs[..., k, :], k, self.n)
 
     def _td_obs(self, obs):

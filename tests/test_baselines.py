@@ -116,6 +116,21 @@ def test_sequential_update_sees_the_updated_actions(monkeypatch, shared):
     assert st["step"].tolist() == [1, 1]
 
 
+@pytest.mark.parametrize("shared, agent_id", [(False, False), (True, False), (True, True)])
+def test_agent_forward_is_the_whole_network_s_row(shared, agent_id):
+    from emfac.modules.mlp import PerAgentMLP
+
+    torch.manual_seed(0)
+    mlp = PerAgentMLP(4, 6, 3, hidden=(8,), share_params=shared, agent_id=agent_id,
+                      type_index=5, out_activation="tanh")
+    x = torch.rand(7, 4, 6)
+    full = mlp(x)
+    for k in range(4):
+        torch.testing.assert_close(up.agent_forward(mlp, x[:, k], k, 4), full[:, k])
+    if agent_id:  # the agents differ only by their id: a forward without it would match all
+        assert not torch.allclose(up.agent_forward(mlp, x[:, 0], 1, 4), full[:, 0])
+
+
 def test_agent_step_changes_only_that_agent(monkeypatch):
     trainer = _trainer("haddpg_5v5", ["algo.actor_update=sequential_fixed"])
     rule = trainer.actor_update

@@ -155,11 +155,10 @@ def _grid(cfg, out, algos):
     """The grid's jobs, run. ``scales`` and ``seeds`` (None: the budget's) pick a part of
     it: a part trains the same jobs as the whole grid, so a grid too big for one sitting is
     taken in parts through the job store."""
-    b = dict(BUDGETS[cfg.budget])
-    b["scales"] = list(cfg.scales or b["scales"])
-    seeds = list(cfg.seeds or b["seeds"])
+    b = BUDGETS[cfg.budget]
+    b = {**b, "scales": list(cfg.scales or b["scales"]), "seeds": list(cfg.seeds or b["seeds"])}
     jobs = [job(a, s, seed, cfg.budget) for s in b["scales"] for a in available(algos)
-            for seed in seeds]
+            for seed in b["seeds"]]
     return b, _run(cfg, jobs, out)
 
 

@@ -143,12 +143,14 @@ class PerAgentMLP(nn.Module):
         elif init != "default":
             raise ValueError(f"unknown algo.init {init!r}; known: default, orthogonal")
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        """The network's input: ``x`` with the one-hots appended."""
+    def features(self, x: torch.Tensor, agent: int | None = None) -> torch.Tensor:
+        """The network's input: ``x`` with the one-hots appended. ``x`` is ``(*B, n, in)``,
+        or with ``agent=k`` agent k's rows alone, ``(*B, in)``."""
         x = self.front(x)
         if self.agent_id:
             eye = torch.eye(self.n_agents, dtype=x.dtype, device=x.device)
-            x = torch.cat([x, eye.expand(*x.shape[:-1], self.n_agents)], -1)
+            ids = eye if agent is None else eye[agent]
+            x = torch.cat([x, ids.expand(*x.shape[:-1], self.n_agents)], -1)
         return x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
