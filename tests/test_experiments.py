@@ -92,6 +92,21 @@ def test_a_part_of_a_grid_trains_the_whole_grid_s_jobs(tmp_path):
     assert {r["scale"] for r in _rows(out / "curves.csv")} == {"1"}
 
 
+def test_train_false_reports_the_stored_part_and_lists_the_rest(tmp_path):
+    common = ["budget=smoke", "workers=1", f"jobs={tmp_path / 'store'}", "algos=[itd3]"]
+    run_experiment("main_results", [*common, "seeds=[1]", f"out={tmp_path / 'part'}"])
+    out = run_experiment("main_results", [*common, "seeds=[0,1]", "train=false",
+                                          f"out={tmp_path / 'look'}"])
+    assert len(list((tmp_path / "store").glob("*.json"))) == 1  # seed 0 was not trained
+    assert {r["seed"] for r in _rows(out / "curves.csv")} == {"1"}
+    summary = (out / "summary.md").read_text()
+    assert "Not trained yet (1 runs" in summary and "itd3_2v2-s0-" in summary
+    assert "itd3_2v2-s1-" not in summary.split("Not trained yet")[1]
+    with pytest.raises(ExperimentError, match="holds none"):
+        run_experiment("deployment", ["budget=smoke", f"jobs={tmp_path / 'empty'}",
+                                      "train=false", f"out={tmp_path / 'dep'}"])
+
+
 def test_ray_launcher_runs_a_smoke_experiment(tmp_path):
     pytest.importorskip("ray")
     out = run_experiment("main_results", ["budget=smoke", "launcher=ray", f"out={tmp_path}",

@@ -6,6 +6,8 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
 - ``budget``: ``smoke`` (seconds, used by the tests), ``local`` (fits a 2-core machine, about
   an hour at most), ``paper`` (the paper's scales and seeds, for a bigger machine);
 - ``launcher``: ``local`` (a process pool sized to the machine) or ``ray``; ``workers``;
+- ``train``: ``false`` trains nothing and reports the runs the job store holds, with the
+  missing ones listed in the summary (a grid trained in parts, looked at midway);
 - ``out``: the output folder (default ``reports/<name>``);
 - ``jobs``: the job store (default ``reports/jobs``, shared by every experiment, so ``rates``
   and ``runtime`` reuse ``main_results``' runs and ``ablation`` its EMFAC and MTMFAC runs;
@@ -32,7 +34,7 @@ from emfac.registry import Registry
 EXPERIMENTS = Registry("experiment")
 BUDGETS = ("smoke", "local", "paper")
 COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "jobs": None,
-          "seed": 0}
+          "seed": 0, "train": True}
 
 
 class ExperimentError(ValueError):

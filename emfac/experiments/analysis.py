@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from . import experiment
+from . import ExperimentError, experiment
 from .learning import BUDGETS
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 
@@ -34,6 +34,8 @@ def trained(cfg, out: Path, recipe: str, extra=(), name="run"):
     if (run_dir / "summary.json").exists() and (run_dir / "checkpoints" / "last.pt").exists():
         trainer.load_checkpoint()
         trainer.summary = json.loads((run_dir / "summary.json").read_text())
+    elif not cfg.train:
+        raise ExperimentError(f"train=false, and {run_dir} holds no finished run of {recipe}")
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write(run_dir / "config.yaml", OmegaConf.to_yaml(rcfg))

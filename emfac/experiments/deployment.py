@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import experiment
+from . import ExperimentError, experiment
 from .learning import _run, job
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 
@@ -123,10 +123,15 @@ def deployment(cfg, out: Path) -> None:
     episodes = int(cfg.episodes or b["episodes"])
     algo = str(cfg.algo)
     jobs = [job(algo, s, seed, cfg.budget) for s in scales for seed in seeds]
-    results = _run(cfg, jobs, out)
+    results, missing = _run(cfg, jobs, out)
+    if not results:
+        raise ExperimentError(f"train=false, and the job store {cfg.jobs} holds none of "
+                              f"{', '.join(missing)}")
+    by_key = {j.key: j for j in jobs}
     conds = conditions(cfg)
     rows = []
-    for j, res in zip(jobs, results):
+    for res in results:
+        j = by_key[res["key"]]
         run_dir = Path(res["run_dir"])
         if not run_dir.is_absolute() and not run_dir.exists():
             run_dir = Path(cfg.jobs) / "runs" / run_dir
@@ -196,7 +201,8 @@ A lost defender caps the success rate at (n - 1) / n (a spent defender intercept
 attacker): 50 % at 2v2, 80 % at 5v5.
 
 ![deployment](deployment.png)
-""")
+""" + ("\n**Not trained yet (`train=false`):** " + ", ".join(f"`{k}`" for k in missing) + "\n"
+       if missing else ""))
 
 
 def _aggregate(rows, conds, scales, policies):

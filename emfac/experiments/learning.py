@@ -60,7 +60,12 @@ def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
 
 
 def _run(cfg, jobs, out):
-    return run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers)
+    """The jobs' results, trained where missing; with ``train=false`` the stored ones only,
+    and the keys of the others (for the summary to list)."""
+    results = run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers,
+                       train=cfg.train)
+    have = {r["key"] for r in results}
+    return results, [j.key for j in jobs if j.key not in have]
 
 
 def _final_rows(results):
@@ -142,9 +147,13 @@ def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test r
     save_png(fig, path)
 
 
-def _summary(title, cfg, table_rows, columns, note=""):
-    return (f"# {title}\n\nBudget `{cfg.budget}`; command: `emfac experiment` with "
+def _summary(title, cfg, table_rows, columns, note="", missing=()):
+    text = (f"# {title}\n\nBudget `{cfg.budget}`; command: `emfac experiment` with "
             f"`budget={cfg.budget}`.\n\n{note}\n\n" + markdown_table(table_rows, columns))
+    if missing:
+        text += (f"\n**Not trained yet ({len(missing)} runs; `train=false` reports the store "
+                 "as it is):** " + ", ".join(f"`{k}`" for k in missing) + "\n")
+    return text
 
 
 _COLS = ["algo", "scale", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
@@ -159,13 +168,13 @@ def _grid(cfg, out, algos):
     b = {**b, "scales": list(cfg.scales or b["scales"]), "seeds": list(cfg.seeds or b["seeds"])}
     jobs = [job(a, s, seed, cfg.budget) for s in b["scales"] for a in available(algos)
             for seed in b["seeds"]]
-    return b, _run(cfg, jobs, out)
+    return (b, *_run(cfg, jobs, out))
 
 
 @experiment("main_results", {"algos": PAPER_ALGOS, "scales": None, "seeds": None})
 def main_results(cfg, out: Path) -> None:
     """Learning curves (evaluation test reward) of every algorithm at every scale."""
-    b, results = _grid(cfg, out, list(cfg.algos))
+    b, results, missing = _grid(cfg, out, list(cfg.algos))
     curves = _curve_rows(results)
     write_csv(out / "curves.csv", curves)
     final = _aggregate(_final_rows(results))
@@ -177,13 +186,13 @@ def main_results(cfg, out: Path) -> None:
                  ylabel="success rate", references=refs)
     write_markdown(out / "summary.md", _summary(
         "Learning curves", cfg, final, _COLS,
-        "![curves](learning_curves.png)\n![success](success_curves.png)"))
+        "![curves](learning_curves.png)\n![success](success_curves.png)", missing))
 
 
 @experiment("rates", {"algos": PAPER_ALGOS, "scales": None, "seeds": None})
 def rates(cfg, out: Path) -> None:
     """Success and collision rates at the end of training, per algorithm and scale."""
-    b, results = _grid(cfg, out, list(cfg.algos))
+    b, results, missing = _grid(cfg, out, list(cfg.algos))
     final = _aggregate(_final_rows(results))
     write_csv(out / "rates.csv", final)
     plt = pyplot()
@@ -202,13 +211,13 @@ def rates(cfg, out: Path) -> None:
     axes[1].legend(fontsize=7)
     save_png(fig, out / "rates.png")
     write_markdown(out / "summary.md", _summary("Success and collision rates", cfg, final, _COLS,
-                                                "![rates](rates.png)"))
+                                                "![rates](rates.png)", missing))
 
 
 @experiment("runtime", {"algos": PAPER_ALGOS, "scales": None, "seeds": None})
 def runtime(cfg, out: Path) -> None:
     """Wall time per algorithm and scale (seconds per 1000 frames, training included)."""
-    b, results = _grid(cfg, out, list(cfg.algos))
+    b, results, missing = _grid(cfg, out, list(cfg.algos))
     rows = [{**r["tags"], "wall_time_s": r["wall_time_s"], "frames": r["frames"],
              "s_per_kframe": 1000 * r["wall_time_s"] / r["frames"]}
             for r in results if r["frames"]]  # a scripted policy trains nothing
@@ -230,7 +239,7 @@ def runtime(cfg, out: Path) -> None:
                       for r in rows])
     write_markdown(out / "summary.md", _summary(
         "Run time", cfg, agg, ["algo", "scale", "seeds", "wall_time_s_mean", "wall_time_s_std"],
-        f"Each run trains {b['frames']} frames. ![runtime](runtime.png)"))
+        f"Each run trains {b['frames']} frames. ![runtime](runtime.png)", missing))
 
 
 def _settings_experiment(cfg, out, title, settings, xlabel, fname):
@@ -238,23 +247,24 @@ def _settings_experiment(cfg, out, title, settings, xlabel, fname):
     scale = b["big_scale"]
     jobs = [job("emfac", scale, seed, cfg.budget, extra=ov, tag=str(x))
             for x, ov in settings for seed in b["sweep_seeds"]]
-    results = _run(cfg, jobs, out)
-    for r, j in zip(results, jobs):  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
-        r["tags"] = j.tags
+    results, missing = _run(cfg, jobs, out)
+    tags = {j.key: j.tags for j in jobs}
+    for r in results:  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
+        r["tags"] = tags[r["key"]]
     final = _aggregate(_final_rows(results))
     write_csv(out / f"{fname}.csv", final)
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.1))
-    xs = [str(x) for x, _ in settings]
+    rows = {r["setting"]: r for r in final}
+    xs = [str(x) for x, _ in settings if str(x) in rows]
     for ax, metric in zip(axes, ("test_reward", "success_rate", "collision_rate")):
-        rows = {r["setting"]: r for r in final}
         ax.errorbar(range(len(xs)), [rows[x][f"{metric}_mean"] for x in xs],
                     yerr=[rows[x][f"{metric}_std"] for x in xs], marker="o", capsize=3)
         ax.set_xticks(range(len(xs)), xs)
         ax.set_xlabel(xlabel)
         ax.set_title(metric.replace("_", " "))
     save_png(fig, out / f"{fname}.png")
-    return final
+    return final, missing
 
 
 @experiment("sensitivity", {"dims": None, "rates": None})
@@ -264,17 +274,18 @@ def sensitivity(cfg, out: Path) -> None:
     ``dims`` and ``rates`` default to the budget's sweep (``BUDGETS``)."""
     dims = list(cfg.dims or BUDGETS[cfg.budget]["dims"])
     ks = list(cfg.rates or BUDGETS[cfg.budget]["rates"])
-    a = _settings_experiment(cfg, out, "dim", [
+    a, missing_a = _settings_experiment(cfg, out, "dim", [
         (d, (f"algo.emfac.high_action_dim={d}", "algo.emfac.attention_rate=0.3")) for d in dims],
         "high-level action dimension", "high_level_dim")
-    b = _settings_experiment(cfg, out, "k", [
+    b, missing_b = _settings_experiment(cfg, out, "k", [
         (k, ("algo.emfac.high_action_dim=4", f"algo.emfac.attention_rate={k}")) for k in ks],
         "attention rate k", "attention_rate")
     cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
             "collision_rate_mean"]
     write_markdown(out / "summary.md",
                    _summary("Sensitivity: high-level dimension", cfg, a, cols,
-                            "![dim](high_level_dim.png) ![k](attention_rate.png)")
+                            "![dim](high_level_dim.png) ![k](attention_rate.png)",
+                            list(dict.fromkeys(missing_a + missing_b)))
                    + "\n## Attention rate k\n\n" + markdown_table(b, cols))
 
 
@@ -285,7 +296,7 @@ def ablation(cfg, out: Path) -> None:
     scale = b["big_scale"]
     jobs = [job(a, scale, seed, cfg.budget) for a in available(list(cfg.algos))
             for seed in b["seeds"]]
-    results = _run(cfg, jobs, out)
+    results, missing = _run(cfg, jobs, out)
     final = _aggregate(_final_rows(results))
     write_csv(out / "ablation.csv", final)
     plt = pyplot()
@@ -298,7 +309,7 @@ def ablation(cfg, out: Path) -> None:
         ax.tick_params(axis="x", rotation=35, labelsize=7)
     save_png(fig, out / "ablation.png")
     write_markdown(out / "summary.md", _summary(f"Ablation at {scale}v{scale}", cfg, final,
-                                                _COLS, "![ablation](ablation.png)"))
+                                                _COLS, "![ablation](ablation.png)", missing))
 
 
 def curves_from_run_dirs(run_dirs) -> tuple[list[dict], list[dict]]:

@@ -91,8 +91,11 @@ def _ignore_sigint() -> None:
 
 def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
              workers: int | None = None, progress: bool = True,
-             desc: str | None = None) -> list[dict]:
+             desc: str | None = None, train: bool = True) -> list[dict]:
     """Run what is not finished yet; return every job's result, in the order of ``jobs``.
+
+    ``train=False`` runs nothing and returns the stored results only (still in the order of
+    ``jobs``): a report of the part of a grid trained so far.
 
     On SIGINT/SIGTERM the workers are stopped and ``RunsInterrupted`` says how many results
     the store holds.
@@ -105,6 +108,9 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
     store_dir.mkdir(parents=True, exist_ok=True)
     runs_root = str(store_dir / "runs")
     todo = list({j.key: j for j in jobs if not (store_dir / f"{j.key}.json").exists()}.values())
+    if not train:
+        return [json.loads((store_dir / f"{j.key}.json").read_text()) for j in jobs
+                if (store_dir / f"{j.key}.json").exists()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run",
                desc=desc or experiment_name.get() or "runs", disable=not progress)
 
