@@ -36,8 +36,9 @@ PAPER_OVERRIDES = (
 )
 # and where an algorithm's own recipe differs from the paper
 PAPER_ALGO_OVERRIDES = {
-    "maddpg": ("algo.critic_input=global",),
+    "maddpg": ("algo.critic_input=global", "algo.action_penalty=0.0"),
     "matd3": ("algo.critic_input=global", "algo.action_penalty=0.0"),
+    "haddpg": ("algo.critic_input=global", "algo.loss=ddpg_team", "algo.action_penalty=0.0"),
     "hatd3": ("algo.critic_input=global", "algo.loss=td3_team", "algo.action_penalty=0.0"),
 }
 

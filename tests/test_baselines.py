@@ -132,7 +132,8 @@ def test_agent_forward_is_the_whole_network_s_row(shared, agent_id):
 
 
 def test_agent_step_changes_only_that_agent(monkeypatch):
-    trainer = _trainer("haddpg_5v5", ["algo.actor_update=sequential_fixed"])
+    trainer = _trainer("haddpg_5v5", ["algo.actor_update=sequential_fixed",
+                                      "algo.share_params=false"])
     rule = trainer.actor_update
     td = _batch(trainer)
     snaps = []
@@ -312,13 +313,10 @@ def test_recipe_resolves_at_every_scale(algo, n):
     for key in ("hidden", "exploration_noise", "policy_noise", "noise_clip", "type_input"):
         assert cfg.algo[key] == ref.algo[key], key
     assert cfg.trainer == ref.trainer
-    if algo == "haddpg":
-        assert cfg.algo.actor_update == "sequential" and cfg.algo.critic_input == "global"
-        assert not cfg.algo.share_params  # one actor per agent: HARL's default
-    if algo == "hatd3":  # one shared actor, per-agent critics (docs/learning.md)
+    if algo in ("haddpg", "hatd3"):  # one shared actor, per-agent critics (docs/learning.md)
         assert (cfg.algo.actor_update, cfg.algo.critic_input, cfg.algo.loss) == (
-            "sequential", "agent_global", "td3")
-        assert cfg.algo.share_params and cfg.algo.policy_delay == 2
+            "sequential", "agent_global", "td3" if algo == "hatd3" else "ddpg")
+        assert cfg.algo.share_params and cfg.algo.policy_delay == (2 if algo == "hatd3" else 1)
 
 
 # -- every recipe end to end ------------------------------------------------------------------

@@ -153,7 +153,7 @@ def test_orthogonal_init_starts_near_the_zero_action():
 @pytest.mark.parametrize("recipe", ["itd3_2v2", "maddpg_2v2"])
 def test_action_penalty_adds_the_mean_squared_action(recipe):
     torch.manual_seed(0)
-    plain = _trainer(recipe)
+    plain = _trainer(recipe, ["algo.action_penalty=0.0"])
     penal = _trainer(recipe, ["algo.action_penalty=0.5"])
     penal.loss.module.load_state_dict(plain.loss.module.state_dict())
     td = _batch(plain)

@@ -22,7 +22,7 @@ def test_every_recipe_resolves(algo, n):
     assert f"{algo}_{n}v{n}" in list_recipes()
 
 
-@pytest.mark.parametrize("algo", ["matd3", "hatd3"])
+@pytest.mark.parametrize("algo", ["maddpg", "matd3", "haddpg", "hatd3"])
 def test_paper_hyperparameters_are_one_override_away(algo):
     """The paper's table (buffer, batch, gamma, learning rates, noises, networks) is the
     defaults plus PAPER_OVERRIDES; the defaults differ from it only in those keys."""
@@ -41,8 +41,8 @@ def test_paper_hyperparameters_are_one_override_away(algo):
         assert OmegaConf.select(default, key) != OmegaConf.select(cfg, key), key
     assert cfg.env.kwargs.action_repeat == 1
     assert cfg.algo.critic_input == "global" and cfg.algo.action_penalty == 0
-    if algo == "hatd3":  # HARL's one team critic
-        assert cfg.algo.loss == "td3_team"
+    if algo in ("haddpg", "hatd3"):  # HARL's one team critic
+        assert cfg.algo.loss == ("td3_team" if algo == "hatd3" else "ddpg_team")
 
 
 def test_overrides_apply():

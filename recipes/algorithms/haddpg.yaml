@@ -1,11 +1,13 @@
-# HADDPG (Zhong et al., JMLR 2024; HARL): one centralised critic (team reward = mean defender
-# reward) on the global state and the joint
-# action, per-agent actors updated one after another in a fresh random order, each seeing the
-# actions already updated in this round. docs/algorithms.md
+# HADDPG (Zhong et al., JMLR 2024; HARL): actors updated one after another in a fresh random
+# order, each seeing the actions already updated in this round. docs/algorithms.md. It is
+# HATD3 with the DDPG loss (one critic per agent, no smoothing, no delay), so its defaults
+# differ from HARL's where HATD3's do (docs/learning.md, "Centralised critics");
+# emfac.recipes.paper_overrides("haddpg") restores HARL's one team critic on the global state.
 algo:
   name: haddpg
-  critic_input: global
-  loss: ddpg_team        # one centralised critic (HARL); `ddpg`: per-agent critics as maddpg
+  critic_input: agent_global  # [o_i, a_i, s, a_-i]; paper (HARL): global
+  loss: ddpg             # per-agent critics on each defender's reward; HARL: ddpg_team
   policy_delay: 1
   actor_update: sequential
-  share_params: false    # the heterogeneous-agent update needs one actor per agent (HARL)
+  share_params: true     # one actor, one sequential step per agent (HARL's share_param)
+  action_penalty: 0.1    # as HATD3; paper: 0
