@@ -201,8 +201,8 @@ def rates(cfg, out: Path) -> None:
     width = 0.8 / max(1, len(algos))
     for k, (metric, ax) in enumerate(zip(("success_rate", "collision_rate"), axes)):
         for i, algo in enumerate(algos):
-            rows = sorted((r for r in final if r["algo"] == algo), key=lambda r: r["scale"])
-            x = np.arange(len(rows)) + i * width
+            rows = [r for r in final if r["algo"] == algo and r["scale"] in b["scales"]]
+            x = np.array([b["scales"].index(r["scale"]) for r in rows]) + i * width
             ax.bar(x, [r[f"{metric}_mean"] for r in rows], width,
                    yerr=[r[f"{metric}_std"] for r in rows], label=algo)
         ax.set_xticks(np.arange(len(b["scales"])) + 0.4 - width / 2,
