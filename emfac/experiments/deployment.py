@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import ExperimentError, experiment
-from .learning import _run, job
+from .learning import _run, job, missing_note
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 
 # what each budget plays: scales, training seeds (the runs of the learning experiments'
@@ -201,8 +201,7 @@ A lost defender caps the success rate at (n - 1) / n (a spent defender intercept
 attacker): 50 % at 2v2, 80 % at 5v5.
 
 ![deployment](deployment.png)
-""" + ("\n**Not trained yet (`train=false`):** " + ", ".join(f"`{k}`" for k in missing) + "\n"
-       if missing else ""))
+""" + missing_note(missing))
 
 
 def _aggregate(rows, conds, scales, policies):

@@ -147,13 +147,18 @@ def _plot_curves(curves, scales, path, metric="eval_test_reward", ylabel="test r
     save_png(fig, path)
 
 
+def missing_note(missing) -> str:
+    """The summary's line naming the jobs a ``train=false`` report lacks ('' when none)."""
+    if not missing:
+        return ""
+    return (f"\n**Not trained yet ({len(missing)} runs; `train=false` reports the store as it "
+            "is):** " + ", ".join(f"`{k}`" for k in missing) + "\n")
+
+
 def _summary(title, cfg, table_rows, columns, note="", missing=()):
-    text = (f"# {title}\n\nBudget `{cfg.budget}`; command: `emfac experiment` with "
-            f"`budget={cfg.budget}`.\n\n{note}\n\n" + markdown_table(table_rows, columns))
-    if missing:
-        text += (f"\n**Not trained yet ({len(missing)} runs; `train=false` reports the store "
-                 "as it is):** " + ", ".join(f"`{k}`" for k in missing) + "\n")
-    return text
+    return (f"# {title}\n\nBudget `{cfg.budget}`; command: `emfac experiment` with "
+            f"`budget={cfg.budget}`.\n\n{note}\n\n" + markdown_table(table_rows, columns)
+            + missing_note(missing))
 
 
 _COLS = ["algo", "scale", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",

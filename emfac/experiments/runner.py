@@ -107,10 +107,10 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
     store_dir = Path(store_dir)
     store_dir.mkdir(parents=True, exist_ok=True)
     runs_root = str(store_dir / "runs")
-    todo = list({j.key: j for j in jobs if not (store_dir / f"{j.key}.json").exists()}.values())
     if not train:
         return [json.loads((store_dir / f"{j.key}.json").read_text()) for j in jobs
                 if (store_dir / f"{j.key}.json").exists()]
+    todo = list({j.key: j for j in jobs if not (store_dir / f"{j.key}.json").exists()}.values())
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run",
                desc=desc or experiment_name.get() or "runs", disable=not progress)
 
