@@ -111,7 +111,7 @@ def agent_forward(mlp: nn.Module, x: torch.Tensor, k: int, n_agents: int) -> tor
         return h.reshape(*batch, h.shape[-1])
     if isinstance(mlp, PerAgentMLP):
         batch = x.shape[:-1]
-        x = mlp.front(x)
+        x = mlp.features(x, agent=k)
         h = x.reshape(1, -1, x.shape[-1])
         for layer in mlp.net:
             if isinstance(layer, PerAgentLinear):
