@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from omegaconf import OmegaConf
 
 from emfac.recipes import RecipeError
-from emfac.registry import ACTORS
 
 _ENV_CLASS: Callable | None = None
 _RULE_BASED: Callable | None = None
@@ -127,7 +126,6 @@ def env_info(env) -> dict:
     }
 
 
-@ACTORS.register("rule_based")
 def rule_based_actor(info: dict, cfg):
     entry = env_entry(cfg)
     if entry.rule_based is None:

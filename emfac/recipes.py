@@ -244,6 +244,16 @@ def validate(cfg: DictConfig) -> None:
          f"unknown env.name {cfg.env.name!r}; known: {', '.join(ENVS)}")
     need(cfg.env.name == "perimeter_defense" or cfg.env.task,
          f"env.name={cfg.env.name} needs an env.task")
+    from emfac import registry  # names only: the tables import their parts on first use
+
+    a = cfg.algo
+    for key, table, names in (("actor", registry.ACTORS, [a.actor]),
+                              ("critic_input", registry.CRITIC_INPUTS, [a.critic_input]),
+                              ("loss", registry.LOSSES, [a.loss]),
+                              ("actor_update", registry.ACTOR_UPDATES, [a.actor_update]),
+                              ("aux_losses", registry.AUX_LOSSES, list(a.aux_losses))):
+        for name in names:
+            need(name in table, f"unknown algo.{key} {name!r}; known: {', '.join(table)}")
 
 
 def load_run_config(run_dir: Path, overrides: Sequence[str] = ()) -> DictConfig:

@@ -25,8 +25,6 @@ from torchrl.collectors import Collector
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
 
-import emfac.losses
-import emfac.modules  # noqa: F401  (registers actors and critic inputs)
 from emfac.envs import env_entry, env_info, make_env
 from emfac.evaluate import evaluate, outcome_keys
 from emfac.modules.critics import make_qvalue
@@ -121,7 +119,6 @@ def read_checkpoint(ckpt_dir: Path, doing: str = "resuming from") -> tuple[dict,
 
 
 # -- actor update rules -------------------------------------------------------------------
-@ACTOR_UPDATES.register("simultaneous")
 class SimultaneousActorUpdate:
     """All agents' actors take one step together on the summed actor loss."""
 

@@ -40,7 +40,6 @@ from torch import nn
 
 from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
 from emfac.modules.mlp import ACTIVATIONS, PerAgentLayerNorm, PerAgentLinear, PerAgentMLP
-from emfac.registry import ACTOR_UPDATES, LOSSES
 
 
 # -- slice-wise Adam ----------------------------------------------------------------------
@@ -333,7 +332,6 @@ def _team_offpolicy(loss, value_loss, actor_loss, critic_name, cfg):
                      TEAM_KEYS, cfg)
 
 
-@LOSSES.register("td3_team")
 def td3_team_loss(actor, qvalue, action_spec, cfg):
     """TD3 with HARL's one team critic (twin): Q(s, a_1..a_n) on the mean defender reward.
     Of the per-agent critic the trainer built (``qvalue``) only the input builder is used."""
@@ -349,7 +347,6 @@ def td3_team_loss(actor, qvalue, action_spec, cfg):
     return _team_offpolicy(loss, loss.value_loss, loss.actor_loss, "qvalue_network_params", cfg)
 
 
-@LOSSES.register("ddpg_team")
 def ddpg_team_loss(actor, qvalue, action_spec, cfg):
     """DDPG with HARL's one team critic (see ``td3_team``)."""
     from torchrl.objectives import DDPGLoss
@@ -362,8 +359,15 @@ def ddpg_team_loss(actor, qvalue, action_spec, cfg):
     return _team_offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", cfg)
 
 
-ACTOR_UPDATES.register("sequential")(lambda trainer: SequentialActorUpdate(trainer, False))
-ACTOR_UPDATES.register("sequential_fixed")(lambda trainer: SequentialActorUpdate(trainer, True))
+def sequential_update(trainer) -> SequentialActorUpdate:
+    """HARL's update: the agents in a fresh random order each round."""
+    return SequentialActorUpdate(trainer, False)
+
+
+def sequential_fixed_update(trainer) -> SequentialActorUpdate:
+    """The agents always in index order."""
+    return SequentialActorUpdate(trainer, True)
+
 
 __all__ = ["SequentialActorUpdate", "SlicewiseAdam", "TeamHead", "add_team_targets",
            "agent_forward", "ddpg_team_loss", "td3_team_loss", "team_qvalue"]

@@ -48,10 +48,7 @@ def test_emfac_recipe_end_to_end(algo, n):
 
 
 def test_resume_restores_the_representation_modules():
-    """Needs the trainer to checkpoint its aux losses (docs/emfac.md, "Integration")."""
     trainer = start_run(compose("emfac_2v2", FAST + ["run.id=r"]))
-    if "aux_losses" not in trainer.state_dict():
-        pytest.xfail("Trainer.state_dict/load_checkpoint do not save aux_losses yet")
     trainer.train()
     ref = {k: v.clone() for k, v in trainer.info["emfac"].state_dict().items()}
     steps = trainer.aux_losses[0].steps
@@ -62,26 +59,11 @@ def test_resume_restores_the_representation_modules():
         assert torch.equal(v, ref[k])
 
 
-def test_base_yaml_block_for_the_lead(tmp_path, monkeypatch):
-    """The `algo.emfac` block of docs/emfac.md, pasted under `algo:` in a copy of base.yaml,
-    makes every EMFAC setting a recipe key (overrides reach the modules)."""
-    import re
-    import shutil
-    from pathlib import Path
-
+def test_emfac_settings_are_recipe_keys():
+    """Every setting of recipes/base.yaml's ``algo.emfac`` is a key whose override reaches the
+    modules and the representation schedule."""
     from emfac.modules.emfac_critic_inputs import DEFAULTS, emfac_config
 
-    root = Path(__file__).resolve().parent.parent
-    doc = (root / "docs" / "emfac.md").read_text()
-    block = re.search(r"```yaml\n(.*?)```", doc, re.DOTALL).group(1)
-    block = "\n".join(line.removeprefix("   ") for line in block.splitlines())
-    rec = tmp_path / "recipes"
-    shutil.copytree(root / "recipes", rec)
-    base = (rec / "base.yaml").read_text()
-    if "\n  emfac:" not in base:
-        base = base.replace("\nalgo:\n", "\nalgo:\n" + block + "\n", 1)
-        (rec / "base.yaml").write_text(base)
-    monkeypatch.setenv("EMFAC_RECIPES", str(rec))
     cfg = compose("emfac_5v5", ["algo.emfac.attention_rate=0.5", "algo.emfac.freeze_after=7"])
     o = emfac_config(cfg)
     assert set(cfg.algo.emfac) == set(DEFAULTS)

@@ -263,6 +263,7 @@ def _python_seconds(code: str) -> float:
     ["train", "itd3_5v5", "trainer.totl_frames=10"],
     ["train", "itd3_5vv5"],
     ["train", "nosuch_5v5"],
+    ["train", "itd3_5v5", "algo.critic_input=lokal"],
     ["experiment", "nosuch"],
     ["experiment", "main_results", "budgte=smoke"],
     ["experiment", "--list"],

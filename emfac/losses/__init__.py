@@ -17,7 +17,6 @@ from torchrl.objectives.utils import distance_loss
 
 from emfac.modules.critic_inputs import CriticInputBuilder
 from emfac.modules.critics import STATE_ACTION_VALUE
-from emfac.registry import LOSSES
 
 GROUP_KEYS = {
     "action": ("defenders", "action"),
@@ -176,7 +175,6 @@ class TD3LossQ1Actor(TD3Loss):
         return loss, {"state_action_value_actor": q.detach()}
 
 
-@LOSSES.register("td3")
 def td3_loss(actor, qvalue, action_spec, cfg, cls=TD3LossQ1Actor) -> OffPolicyLoss:
     a = cfg.algo
     loss = cls(
@@ -188,13 +186,11 @@ def td3_loss(actor, qvalue, action_spec, cfg, cls=TD3LossQ1Actor) -> OffPolicyLo
                      GROUP_KEYS, cfg)
 
 
-@LOSSES.register("td3_stock")
 def td3_stock_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
     """Unmodified TorchRL TD3Loss (both critics in the actor step), for comparison."""
     return td3_loss(actor, qvalue, action_spec, cfg, cls=TD3Loss)
 
 
-@LOSSES.register("ddpg")
 def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
     a = cfg.algo
     loss = DDPGLoss(with_critic_context(actor, qvalue), qvalue, loss_function=a.loss_function, delay_actor=True)
@@ -204,5 +200,3 @@ def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
 
 __all__ = ["GROUP_KEYS", "OffPolicyLoss", "action_penalty", "ddpg_loss", "offpolicy",
            "td3_loss"]
-
-import emfac.losses.representation  # noqa: F401  (registers the EMFAC aux loss)

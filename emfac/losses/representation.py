@@ -25,7 +25,6 @@ from torch import nn
 from emfac.modules.attention import WEIGHTS, attention_reward_loss
 from emfac.modules.emfac_critic_inputs import EMFACComponents
 from emfac.modules.high_level_action import ACTION, OBS, mean_over_neighbours
-from emfac.registry import AUX_LOSSES
 
 NEXT_OBS = ("next", *OBS)
 NEXT_REWARD = ("next", "defenders", "reward")
@@ -141,7 +140,6 @@ class RepresentationLoss(nn.Module):
             self.freeze()
 
 
-@AUX_LOSSES.register("emfac_representation")
 def emfac_representation(trainer) -> RepresentationLoss:
     """The trainer's aux-loss factory: ``(trainer) -> callable(td) -> dict``.
 

@@ -24,8 +24,3 @@ __all__ = [
     "make_qvalue",
     "mlp_actor",
 ]
-
-# the recipes' other parts register themselves in emfac.registry on import
-import emfac.modules.emfac_critic_inputs
-import emfac.modules.mean_field
-import emfac.updates  # noqa: F401

@@ -4,13 +4,11 @@ from __future__ import annotations
 from tensordict.nn import TensorDictModule
 
 from emfac.modules.mlp import make_mlp, network_options, obs_type_index
-from emfac.registry import ACTORS
 
 OBS = ("defenders", "observation")
 ACTION = ("defenders", "action")
 
 
-@ACTORS.register("mlp")
 def mlp_actor(info: dict, cfg) -> TensorDictModule:
     """Deterministic tanh actor over the raw observation (the actor never sees critic inputs)."""
     net = make_mlp(

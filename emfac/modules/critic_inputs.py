@@ -2,7 +2,8 @@
 
 Each builder reads the transition and writes ``("defenders", "critic_input")`` of shape
 ``(*B, n, out_dim)``; its ``out_dim`` sizes the critic. Recipes choose one by name
-(``algo.critic_input``). Later issues register mean-field and attention builders here.
+(``algo.critic_input``, the names in ``emfac.registry.CRITIC_INPUTS``); the mean-field and
+EMFAC builders live in ``mean_field`` and ``emfac_critic_inputs``.
 
 | name     | reads                                   | out_dim                 |
 |----------|-----------------------------------------|-------------------------|
@@ -19,7 +20,6 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 
 from emfac.modules.high_level_action import gather_others
-from emfac.registry import CRITIC_INPUTS
 
 OBS = ("defenders", "observation")
 ACTION = ("defenders", "action")
@@ -139,7 +139,18 @@ class AgentGlobalState(CriticInputBuilder):
         return torch.cat([obs, action, s, rest], -1)
 
 
-CRITIC_INPUTS.register("local")(lambda info, cfg: LocalObsAction(info))
-CRITIC_INPUTS.register("global")(lambda info, cfg: GlobalStateJointAction(info))
-CRITIC_INPUTS.register("global_obs")(lambda info, cfg: GlobalStateJointObs(info))
-CRITIC_INPUTS.register("agent_global")(lambda info, cfg: AgentGlobalState(info))
+# the CRITIC_INPUTS factories (emfac.registry): (info, cfg) -> builder
+def local_obs_action(info: dict, cfg=None) -> LocalObsAction:
+    return LocalObsAction(info)
+
+
+def global_state_joint_action(info: dict, cfg=None) -> GlobalStateJointAction:
+    return GlobalStateJointAction(info)
+
+
+def global_state_joint_obs(info: dict, cfg=None) -> GlobalStateJointObs:
+    return GlobalStateJointObs(info)
+
+
+def agent_global_state(info: dict, cfg=None) -> AgentGlobalState:
+    return AgentGlobalState(info)

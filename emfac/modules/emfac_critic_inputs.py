@@ -3,7 +3,7 @@
 One :class:`EMFACComponents` is created per run (``EMFACComponents.get_or_create(info, cfg)``
 stores it in the trainer's ``info`` dict under ``"emfac"``) and is shared by
 
-* the critic-input builder (registered in ``CRITIC_INPUTS``), which *reads* E_a and f_att
+* the critic-input builder (``CRITIC_INPUTS["emfac"]`` and its ablations), which *reads* E_a and f_att
   without registering their parameters (so ``TD3Loss`` does not copy them into the critic's
   functional parameters, and the critic optimiser never sees them), and
 * the representation loss (``AUX_LOSSES["emfac_representation"]``,
@@ -34,6 +34,8 @@ With ``detach_mean_action`` (default), ma_i carries no gradient to the neighbour
 """
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from omegaconf import OmegaConf
 from torch import nn
@@ -54,7 +56,6 @@ from emfac.modules.high_level_action import (
     types_from_obs,
 )
 from emfac.recipes import base_defaults
-from emfac.registry import CRITIC_INPUTS
 
 # algo.emfac.* keys and their defaults (the paper's table where it has a value)
 # algo.emfac.* of recipes/base.yaml (the paper's values where it gives them, each commented
@@ -219,8 +220,11 @@ def make_builder(name: str, info: dict, cfg=None) -> EMFACCriticInput:
     return EMFACCriticInput(EMFACComponents.get_or_create(info, cfg), ws, wa)
 
 
-for _name in VARIANTS:
-    CRITIC_INPUTS.register(_name)(lambda info, cfg, _n=_name: make_builder(_n, info, cfg))
+# the CRITIC_INPUTS factories (emfac.registry): (info, cfg) -> builder
+emfac_input = partial(make_builder, "emfac")
+emfac_wo_att_s_input = partial(make_builder, "emfac_wo_att_s")
+emfac_wo_att_a_input = partial(make_builder, "emfac_wo_att_a")
+emfac_wo_att_as_input = partial(make_builder, "emfac_wo_att_as")
 
 __all__ = [
     "DEFAULTS",

@@ -31,7 +31,6 @@ from emfac.modules.attention import _SharedRef
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import N_TYPES, Neighbourhood, gather_others, types_from_obs
 from emfac.recipes import base_defaults
-from emfac.registry import AUX_LOSSES, CRITIC_INPUTS
 
 # algo.mean_field.* of recipes/base.yaml, read from there (one place for the defaults)
 DEFAULTS = base_defaults("algo.mean_field")
@@ -168,11 +167,10 @@ def make_attention_builder(info: dict, cfg=None) -> AttentionMultiTypeMeanFieldI
                                             o["n_types"], o["detach_mean_action"])
 
 
-CRITIC_INPUTS.register("mtmf")(lambda info, cfg: MultiTypeMeanFieldInput.from_info(info, cfg))
-CRITIC_INPUTS.register("mtmf_attention")(make_attention_builder)
+def make_mean_field_builder(info: dict, cfg=None) -> MultiTypeMeanFieldInput:
+    return MultiTypeMeanFieldInput.from_info(info, cfg)
 
 
-@AUX_LOSSES.register("attention_representation")
 def attention_representation(trainer):
     """f_att and D_R only (EMFAC's Eq. L2), with EMFAC's schedule (``algo.emfac.lr``,
     ``freeze_after``, ``every``): the w/o-EMF ablation has no high-level action to learn."""
