@@ -106,7 +106,55 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
             out[f"{name}_abs_action"] = [round(v, 3) for v in x.abs().mean(0).tolist()]
             out[f"{name}_saturated"] = [round(v, 3) for v in (x.abs() > 0.99).float().mean(0)
                                         .tolist()]
+    if trainer.info.get("emfac") is not None:  # the run's EMFACComponents: E_a, D_s, f_att, D_R
+        out.update(encoder_stats(trainer.info["emfac"].encoder, a[live], ty[live]))
     return out
+
+
+def encoder_stats(encoder, action: torch.Tensor, types: torch.Tensor,
+                  max_samples: int = 4096) -> dict:
+    """How much of the raw action ``a`` (``(N, 2)``) the high-level action
+    ``a_hat = E_a(a, type)`` (``(N, h)``) keeps, at the given (action, type) pairs.
+
+    - ``encoder_sv1_median``, ``encoder_sv2_median``, ``encoder_sv2_p05``: singular values of
+      the Jacobian ``d a_hat / d a`` (``h x 2``), largest and smallest, median and 5th
+      percentile over the pairs. A smallest singular value near 0 means ``a_hat`` is blind to
+      some direction of the action there: a critic reading ``a_hat`` cannot tell those
+      actions apart and gives the actor no gradient along it.
+    - ``encoder_action_r2``: the share of the action's variance that an affine map of
+      ``a_hat`` recovers, fitted per type (least squares), averaged over the types weighted by
+      their pairs; 1 for an injective affine encoder, near 0 for one that ignores the action.
+      A nonlinear encoder can keep the action and still score below 1.
+    """
+    action, types = action.reshape(-1, action.shape[-1]).float(), types.reshape(-1).long()
+    if action.shape[0] > max_samples:
+        keep = torch.randperm(action.shape[0], generator=torch.Generator().manual_seed(0))
+        action, types = action[keep[:max_samples]], types[keep[:max_samples]]
+
+    with torch.enable_grad():
+        a = action.clone().requires_grad_(True)
+        a_hat = encoder.encode(a, types)  # rows are independent: one backward per output
+        jac = torch.stack([torch.autograd.grad(a_hat[:, k].sum(), a, retain_graph=True)[0]
+                           for k in range(a_hat.shape[-1])], -2)  # (N, h, 2)
+    sv = torch.linalg.svdvals(jac.double())  # (N, 2), descending
+    a_hat = a_hat.detach().double()
+    explained, weight = 0.0, 0
+    for t in types.unique():
+        m = types == t
+        x, y = a_hat[m], action[m].double()
+        if m.sum() <= x.shape[1] + 1:
+            continue  # too few pairs of this type to fit h + 1 coefficients
+        x1 = torch.cat([x, torch.ones_like(x[:, :1])], -1)
+        fit = x1 @ torch.linalg.lstsq(x1, y).solution
+        var = (y - y.mean(0)).pow(2).sum()
+        r2 = 1.0 - ((y - fit).pow(2).sum() / var).item() if var > 0 else 1.0
+        explained, weight = explained + r2 * int(m.sum()), weight + int(m.sum())
+    return {
+        "encoder_sv1_median": sv[:, 0].median().item(),
+        "encoder_sv2_median": sv[:, -1].median().item(),
+        "encoder_sv2_p05": sv[:, -1].quantile(0.05).item(),
+        "encoder_action_r2": explained / weight if weight else float("nan"),
+    }
 
 
 def main(argv=None) -> int:

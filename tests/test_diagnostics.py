@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from test_trainer_common import TINY, game  # noqa: F401
 
-from emfac.diagnostics import discounted_returns, rollout_stats
+from emfac.diagnostics import discounted_returns, encoder_stats, rollout_stats
 from emfac.recipes import compose
 from emfac.trainer import Trainer
 
@@ -30,3 +30,44 @@ def test_rollout_stats_of_a_learner_and_of_the_script():
     assert shares and all(0 <= x <= 1 for pair in shares for x in pair)
     script = Trainer(compose("rule_based_2v2", TINY + ["trainer.num_threads=1"]))
     assert "q_mean" not in rollout_stats(script, games=4, head=10)
+
+
+def _affine_encoder(w_action: torch.Tensor):
+    """An E_a with no hidden layer: a_hat = W_a a + W_t onehot(type) + b."""
+    from emfac.modules.high_level_action import HighLevelActionEncoder
+
+    enc = HighLevelActionEncoder(2, w_action.shape[0], n_types=3, hidden=())
+    with torch.no_grad():
+        enc.net[0].weight[:, :2] = w_action
+    return enc
+
+
+def test_encoder_stats_of_an_affine_encoder_match_its_weights():
+    torch.manual_seed(0)
+    w = torch.tensor([[2.0, 0.0], [0.0, 0.5], [1.0, 1.0], [0.0, 0.0]])
+    a, t = torch.rand(300, 2) * 2 - 1, torch.randint(0, 3, (300,))
+    out = encoder_stats(_affine_encoder(w), a, t)
+    sv = torch.linalg.svdvals(w.double())  # the Jacobian is W_a everywhere
+    assert abs(out["encoder_sv1_median"] - sv[0].item()) < 1e-5
+    assert abs(out["encoder_sv2_median"] - sv[1].item()) < 1e-5
+    assert abs(out["encoder_sv2_p05"] - sv[1].item()) < 1e-5
+    assert out["encoder_action_r2"] > 1 - 1e-6
+
+
+def test_encoder_stats_see_an_encoder_blind_to_one_direction():
+    torch.manual_seed(0)
+    w = torch.tensor([[1.0, 0.0], [3.0, 0.0], [0.0, 0.0], [-1.0, 0.0]])  # ignores pitch
+    a, t = torch.rand(300, 2) * 2 - 1, torch.randint(0, 3, (300,))
+    out = encoder_stats(_affine_encoder(w), a, t)
+    assert out["encoder_sv2_median"] < 1e-6 < out["encoder_sv1_median"]
+    # yaw is recovered, pitch (uniform, independent) is not: about half the variance
+    assert 0.4 < out["encoder_action_r2"] < 0.6
+
+
+def test_rollout_stats_of_emfac_report_its_encoder():
+    torch.manual_seed(0)
+    trainer = Trainer(compose("emfac_2v2", TINY + ["trainer.num_threads=1"]))
+    out = rollout_stats(trainer, games=4, head=10)
+    assert out["encoder_sv1_median"] >= out["encoder_sv2_median"] >= out["encoder_sv2_p05"] >= 0
+    assert "encoder_sv1_median" not in rollout_stats(
+        Trainer(compose("itd3_2v2", TINY + ["trainer.num_threads=1"])), games=4, head=10)

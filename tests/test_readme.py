@@ -59,6 +59,8 @@ def tiny(cmd: str, run_dir: str | None) -> str | None:
         return _with_args(cmd, "eval.episodes=4")
     if cmd.startswith("emfac eval"):
         return f"{cmd} eval.episodes=4"
+    if cmd.startswith("python -m emfac.diagnostics"):
+        return f"{cmd} --games 4"
     if cmd.startswith("make bench"):
         return _with_args(cmd, "--only env --batches 1")
     if "experiment" in cmd and "--list" not in cmd:
@@ -104,7 +106,7 @@ def test_every_readme_command_works_after_the_set_up(tmp_path):
                 continue
             argv, stdin, shown = ["bash", "-c", f"{activate} && {line}"], None, line
         res = subprocess.run(argv, cwd=here, input=stdin, capture_output=True, text=True,
-                             timeout=300, check=False)
+                             timeout=900, check=False)  # a loaded machine is slow, not wrong
         ran.append(shown)
         said = res.stdout + res.stderr
         if res.returncode != 0 or "Traceback" in said:
