@@ -100,7 +100,7 @@ def test_train_false_reports_the_stored_part_and_lists_the_rest(tmp_path):
     assert len(list((tmp_path / "store").glob("*.json"))) == 1  # seed 0 was not trained
     assert {r["seed"] for r in _rows(out / "curves.csv")} == {"1"}
     summary = (out / "summary.md").read_text()
-    assert "Not trained yet (1 runs" in summary and "itd3_2v2-s0-" in summary
+    assert "Not trained yet (1 run;" in summary and "itd3_2v2-s0-" in summary
     assert "itd3_2v2-s1-" not in summary.split("Not trained yet")[1]
     with pytest.raises(ExperimentError, match="holds none"):
         run_experiment("deployment", ["budget=smoke", f"jobs={tmp_path / 'empty'}",

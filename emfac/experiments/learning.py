@@ -151,7 +151,8 @@ def missing_note(missing) -> str:
     """The summary's line naming the jobs a ``train=false`` report lacks ('' when none)."""
     if not missing:
         return ""
-    return (f"\n**Not trained yet ({len(missing)} runs; `train=false` reports the store as it "
+    runs = "1 run" if len(missing) == 1 else f"{len(missing)} runs"
+    return (f"\n**Not trained yet ({runs}; `train=false` reports the store as it "
             "is):** " + ", ".join(f"`{k}`" for k in missing) + "\n")
 
 
