@@ -141,14 +141,15 @@ def encoder_stats(encoder, action: torch.Tensor, types: torch.Tensor,
     explained, weight = 0.0, 0
     for t in types.unique():
         m = types == t
+        count = int(m.sum())
         x, y = a_hat[m], action[m].double()
-        if m.sum() <= x.shape[1] + 1:
+        if count <= x.shape[1] + 1:
             continue  # too few pairs of this type to fit h + 1 coefficients
         x1 = torch.cat([x, torch.ones_like(x[:, :1])], -1)
         fit = x1 @ torch.linalg.lstsq(x1, y).solution
         var = (y - y.mean(0)).pow(2).sum()
         r2 = 1.0 - ((y - fit).pow(2).sum() / var).item() if var > 0 else 1.0
-        explained, weight = explained + r2 * int(m.sum()), weight + int(m.sum())
+        explained, weight = explained + r2 * count, weight + count
     return {
         "encoder_sv1_median": sv[:, 0].median().item(),
         "encoder_sv2_median": sv[:, -1].median().item(),
