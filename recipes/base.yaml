@@ -57,6 +57,8 @@ algo:
     decoder_hidden: [128, 128]     # D_s and D_R
     attention_hidden: [32]         # f_att's scorer: runs on n (n-1) pairs per sample
     decoder_own_action: false      # D_s also sees the own high-level action (not in the paper)
+    critic_own_action: high_level  # the own action in the critic input: high_level (a_hat_i, the
+                                   # paper) | raw (a_i itself; the neighbours stay embedded)
     lr: 0.001                      # the representation optimiser (Adam)
     freeze_after: 5000             # representation updates before E_a, f_att freeze; null: never
     every: 1                       # one representation update every `every` RL updates

@@ -396,6 +396,35 @@ def test_ablations_differ_from_emfac_exactly_where_the_table_says(n):
         assert differs(s_, e[0]) and differs(ma_, e[2])
 
 
+def test_raw_own_action_takes_the_high_level_slot_and_keeps_the_embedded_mean():
+    n, B, h = 5, 16, 4
+    g = torch.Generator().manual_seed(7)
+    obs, _ = synthetic_obs(B, n, g)
+    action = (torch.rand(B, n, 2, generator=g) * 2 - 1).requires_grad_()
+    info = {"n_agents": n, "obs_dim": obs.shape[-1], "action_dim": 2,
+            "obs_layout": default_layout(n)}
+    from omegaconf import OmegaConf
+
+    torch.manual_seed(0)
+    paper = CRITIC_INPUTS["emfac"](dict(info), _cfg(n, "emfac"))
+    torch.manual_seed(0)  # the same E_a and f_att weights
+    raw_cfg = OmegaConf.merge(_cfg(n, "emfac"), {"algo": {"emfac": {"critic_own_action": "raw"}}})
+    raw = CRITIC_INPUTS["emfac"](dict(info), raw_cfg)
+    o = obs.shape[-1]
+    assert raw.out_dim == o + 2 + h
+    x_paper = paper.components.critic_input(obs, action, True, True)
+    x_raw = raw.components.critic_input(obs, action, True, True)
+    assert x_raw.shape == (B, n, o + 2 + h)
+    torch.testing.assert_close(x_raw[..., :o], x_paper[..., :o])
+    torch.testing.assert_close(x_raw[..., o:o + 2], action)          # a_i itself
+    torch.testing.assert_close(x_raw[..., o + 2:], x_paper[..., o + h:])  # sum_j w'_ij a_hat_j
+    # the own slot's gradient reaches each agent's own action one to one
+    (grad,) = torch.autograd.grad(x_raw[..., o:o + 2].sum(), action)
+    torch.testing.assert_close(grad, torch.ones_like(action))
+    with pytest.raises(ValueError, match="critic_own_action"):
+        components(n, critic_own_action="both")
+
+
 def test_tensordict_modules_compose():
     n = 4
     c = components(n)

@@ -31,6 +31,17 @@ def test_recipe_resolves_with_paper_settings(algo, n):
 @pytest.mark.parametrize("algo", EMFAC)
 def test_emfac_recipe_end_to_end(algo, n):
     trainer = start_run(compose(f"{algo}_{n}v{n}", FAST))
+    _check_trained(trainer, algo)
+
+
+def test_raw_own_action_recipe_end_to_end():
+    trainer = start_run(compose("emfac_5v5", [*FAST, "algo.emfac.critic_own_action=raw"]))
+    o = trainer.info["obs_dim"]
+    assert trainer.qvalue[0].out_dim == o + 2 + 4
+    _check_trained(trainer, "emfac")
+
+
+def _check_trained(trainer, algo):
     comps = trainer.info["emfac"]
     before = {k: v.clone() for k, v in comps.encoder.state_dict().items()}
     summary = trainer.train()

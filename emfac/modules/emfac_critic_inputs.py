@@ -106,6 +106,10 @@ class EMFACComponents(nn.Module):
                                           own_action_dim=h if o["decoder_own_action"] else 0)
         self.attention = AgentAttention(self.neighbourhood, obs_dim, o["attention_hidden"])
         self.reward_decoder = RewardDecoder(obs_dim, action_dim, o["decoder_hidden"])
+        if o["critic_own_action"] not in ("high_level", "raw"):
+            raise ValueError(f"algo.emfac.critic_own_action must be high_level or raw, "
+                             f"not {o['critic_own_action']!r}")
+        self.raw_own_action = o["critic_own_action"] == "raw"
         self.uses_attention = False  # set by a builder that weights by attention
         self._others = others_index(n_agents)
         self._obs_cache = None
@@ -178,11 +182,18 @@ class EMFACComponents(nn.Module):
         s, mix = self.observation_side(obs, weighted_obs, weighted_mean, weights)
         a_hat = self.encoder.encode_detached(action, self.types(obs))  # (*B, n, h)
         src = a_hat.detach() if self.options["detach_mean_action"] else a_hat
-        return torch.cat([s, a_hat, mix @ src], -1)
+        own = action if self.raw_own_action else a_hat
+        return torch.cat([s, own, mix @ src], -1)
+
+    @property
+    def own_action_dim(self) -> int:
+        """Width of the own-action slot of the critic input: d (raw) or h (a_hat_i)."""
+        return self.action_dim if self.raw_own_action else self.high_action_dim
 
 
 class EMFACCriticInput(CriticInputBuilder):
-    """[s_i or s_hat_i, a_hat_i, ma_i] for the per-agent critic MLP; out_dim = obs_dim + 2 h.
+    """[s_i or s_hat_i, a_hat_i, ma_i] for the per-agent critic MLP; out_dim = obs_dim + 2 h
+    (obs_dim + d + h with ``critic_own_action: raw``, where a_i takes a_hat_i's slot).
 
     Holds the shared :class:`EMFACComponents` by reference (not as a submodule): its
     parameters are not part of the critic.
@@ -194,7 +205,8 @@ class EMFACCriticInput(CriticInputBuilder):
         self.in_keys = [OBS, ACTION] + ([WEIGHTS] if (weighted_obs or weighted_mean) else [])
         self._ref = _SharedRef(components)
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
-        self.out_dim = components.obs_dim + 2 * components.high_action_dim
+        self.out_dim = (components.obs_dim + components.own_action_dim
+                        + components.high_action_dim)
         if weighted_obs or weighted_mean:
             components.uses_attention = True
 
