@@ -59,6 +59,8 @@ algo:
     decoder_own_action: false      # D_s also sees the own high-level action (not in the paper)
     critic_own_action: high_level  # the own action in the critic input: high_level (a_hat_i, the
                                    # paper) | raw (a_i itself; the neighbours stay embedded)
+    critic_mean_action: embedded   # the neighbours in the critic input: embedded (sum_j w'_ij
+                                   # a_hat_j, the paper) | none (left out: attention on the state only)
     lr: 0.001                      # the representation optimiser (Adam)
     freeze_after: 5000             # representation updates before E_a, f_att freeze; null: never
     every: 1                       # one representation update every `every` RL updates

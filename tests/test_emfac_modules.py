@@ -396,7 +396,7 @@ def test_ablations_differ_from_emfac_exactly_where_the_table_says(n):
         assert differs(s_, e[0]) and differs(ma_, e[2])
 
 
-def test_raw_own_action_takes_the_high_level_slot_and_keeps_the_embedded_mean():
+def test_raw_own_action_and_no_mean_action_change_only_their_slots():
     n, B, h = 5, 16, 4
     g = torch.Generator().manual_seed(7)
     obs, _ = synthetic_obs(B, n, g)
@@ -423,6 +423,15 @@ def test_raw_own_action_takes_the_high_level_slot_and_keeps_the_embedded_mean():
     torch.testing.assert_close(grad, torch.ones_like(action))
     with pytest.raises(ValueError, match="critic_own_action"):
         components(n, critic_own_action="both")
+    # without the mean part the input ends after the own action
+    torch.manual_seed(0)
+    bare_cfg = OmegaConf.merge(raw_cfg, {"algo": {"emfac": {"critic_mean_action": "none"}}})
+    bare = CRITIC_INPUTS["emfac"](dict(info), bare_cfg)
+    assert bare.out_dim == o + 2
+    torch.testing.assert_close(bare.components.critic_input(obs, action, True, True),
+                               x_raw[..., :o + 2])
+    with pytest.raises(ValueError, match="critic_mean_action"):
+        components(n, critic_mean_action="per_type")
 
 
 def test_tensordict_modules_compose():

@@ -110,6 +110,10 @@ class EMFACComponents(nn.Module):
             raise ValueError(f"algo.emfac.critic_own_action must be high_level or raw, "
                              f"not {o['critic_own_action']!r}")
         self.raw_own_action = o["critic_own_action"] == "raw"
+        if o["critic_mean_action"] not in ("embedded", "none"):
+            raise ValueError(f"algo.emfac.critic_mean_action must be embedded or none, "
+                             f"not {o['critic_mean_action']!r}")
+        self.mean_action = o["critic_mean_action"] == "embedded"
         self.uses_attention = False  # set by a builder that weights by attention
         self._others = others_index(n_agents)
         self._obs_cache = None
@@ -183,6 +187,8 @@ class EMFACComponents(nn.Module):
         a_hat = self.encoder.encode_detached(action, self.types(obs))  # (*B, n, h)
         src = a_hat.detach() if self.options["detach_mean_action"] else a_hat
         own = action if self.raw_own_action else a_hat
+        if not self.mean_action:
+            return torch.cat([s, own], -1)
         return torch.cat([s, own, mix @ src], -1)
 
     @property
@@ -193,7 +199,8 @@ class EMFACComponents(nn.Module):
 
 class EMFACCriticInput(CriticInputBuilder):
     """[s_i or s_hat_i, a_hat_i, ma_i] for the per-agent critic MLP; out_dim = obs_dim + 2 h
-    (obs_dim + d + h with ``critic_own_action: raw``, where a_i takes a_hat_i's slot).
+    (obs_dim + d + h with ``critic_own_action: raw``, where a_i takes a_hat_i's slot; without
+    the last h with ``critic_mean_action: none``).
 
     Holds the shared :class:`EMFACComponents` by reference (not as a submodule): its
     parameters are not part of the critic.
@@ -206,7 +213,7 @@ class EMFACCriticInput(CriticInputBuilder):
         self._ref = _SharedRef(components)
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
         self.out_dim = (components.obs_dim + components.own_action_dim
-                        + components.high_action_dim)
+                        + components.high_action_dim * components.mean_action)
         if weighted_obs or weighted_mean:
             components.uses_attention = True
 
