@@ -40,6 +40,8 @@ PAPER_ALGO_OVERRIDES = {
     "matd3": ("algo.critic_input=global", "algo.action_penalty=0.0"),
     "haddpg": ("algo.critic_input=global", "algo.loss=ddpg_team", "algo.action_penalty=0.0"),
     "hatd3": ("algo.critic_input=global", "algo.loss=td3_team", "algo.action_penalty=0.0"),
+    **{algo: ("algo.emfac.critic_own_action=high_level",)
+       for algo in ("emfac", "emfac_wo_att_s", "emfac_wo_att_a", "emfac_wo_att_as")},
 }
 
 

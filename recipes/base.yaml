@@ -57,8 +57,9 @@ algo:
     decoder_hidden: [128, 128]     # D_s and D_R
     attention_hidden: [32]         # f_att's scorer: runs on n (n-1) pairs per sample
     decoder_own_action: false      # D_s also sees the own high-level action (not in the paper)
-    critic_own_action: high_level  # the own action in the critic input: high_level (a_hat_i, the
-                                   # paper) | raw (a_i itself; the neighbours stay embedded)
+    critic_own_action: raw         # the own action in the critic input: raw (a_i itself; the
+                                   # neighbours stay embedded) | high_level (a_hat_i); paper:
+                                   # high_level (docs/learning.md: 10v10, 0.709 against 0.633)
     critic_mean_action: embedded   # the neighbours in the critic input: embedded (sum_j w'_ij
                                    # a_hat_j, the paper) | none (left out: attention on the state only)
     lr: 0.001                      # the representation optimiser (Adam)

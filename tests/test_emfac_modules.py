@@ -164,7 +164,7 @@ def test_attention_modules_work_for_one_agent():
     assert torch.equal(td["defenders", "attended_observation"], obs)
     for name in VARIANTS:
         x = c.critic_input(obs, torch.zeros(3, 1, 2), *VARIANTS[name])
-        assert x.shape == (3, 1, obs.shape[-1] + 8)
+        assert x.shape == (3, 1, obs.shape[-1] + 2 + 4)  # [s, a_i, ma]
 
 
 # -- learning -----------------------------------------------------------------------------------
@@ -296,21 +296,23 @@ def test_nograd_wrapper_hides_parameters():
     assert not td["defenders", "attention_scores"].requires_grad
 
 
-def _cfg(n, name):
-    """The emfac recipe at n per side with the ``name`` critic input and small networks."""
+def _cfg(n, name, **emfac):
+    """The emfac recipe at n per side with the ``name`` critic input, small networks and the
+    ``algo.emfac`` settings ``emfac``."""
     from omegaconf import OmegaConf
 
     from emfac.recipes import compose
 
     cfg = compose(f"emfac_{n}v{n}", [f"algo.critic_input={name}", "algo.hidden=[16,16]",
                                      "algo.policy_delay=1"])
-    return OmegaConf.merge(cfg, {"algo": {"emfac": SMALL}})
+    return OmegaConf.merge(cfg, {"algo": {"emfac": {**SMALL, **emfac}}})
 
 
+@pytest.mark.parametrize("own", ["high_level", "raw"])
 @pytest.mark.parametrize("name", list(VARIANTS))
-def test_critic_loss_never_changes_encoder_or_attention(name):
+def test_critic_loss_never_changes_encoder_or_attention(name, own):
     """TD3 on the real environment: the critic and actor steps leave E_a, f_att untouched,
-    while the actor still gets a policy gradient through E_a."""
+    while the actor still gets a policy gradient (through E_a with the ``high_level`` slot)."""
     from perimeter_defense import PerimeterDefenseEnv
 
     from emfac.envs import env_info
@@ -322,10 +324,10 @@ def test_critic_loss_never_changes_encoder_or_attention(name):
     n = 3
     env = PerimeterDefenseEnv(n, batch_size=(8,), seed=0)
     info = env_info(env)
-    cfg = _cfg(n, name)
+    cfg = _cfg(n, name, critic_own_action=own)
     actor, qvalue = mlp_actor(info, cfg), make_qvalue(info, cfg)
     c = info["emfac"]
-    assert qvalue[0].out_dim == info["obs_dim"] + 2 * 4
+    assert qvalue[0].out_dim == info["obs_dim"] + (4 if own == "high_level" else 2) + 4
     loss = td3_loss(actor, qvalue, info["action_spec"], cfg)
     own = {id(p) for p in c.parameters()}
     assert not own & {id(p) for p in loss.module.parameters()}
@@ -355,7 +357,9 @@ def test_ablations_differ_from_emfac_exactly_where_the_table_says(n):
     action = torch.rand(B, n, 2, generator=g) * 2 - 1
     info = {"n_agents": n, "obs_dim": obs.shape[-1], "action_dim": 2,
             "obs_layout": default_layout(n)}
-    builders = {name: CRITIC_INPUTS[name](info, _cfg(n, name)) for name in VARIANTS}
+    # the paper's own-action slot, a_hat_i
+    builders = {name: CRITIC_INPUTS[name](info, _cfg(n, name, critic_own_action="high_level"))
+                for name in VARIANTS}
     c = info["emfac"]
     assert all(b.components is c for b in builders.values())  # one shared container
     td = TensorDict({OBS: obs, ACTION: action}, [B])
@@ -406,9 +410,9 @@ def test_raw_own_action_and_no_mean_action_change_only_their_slots():
     from omegaconf import OmegaConf
 
     torch.manual_seed(0)
-    paper = CRITIC_INPUTS["emfac"](dict(info), _cfg(n, "emfac"))
+    paper = CRITIC_INPUTS["emfac"](dict(info), _cfg(n, "emfac", critic_own_action="high_level"))
     torch.manual_seed(0)  # the same E_a and f_att weights
-    raw_cfg = OmegaConf.merge(_cfg(n, "emfac"), {"algo": {"emfac": {"critic_own_action": "raw"}}})
+    raw_cfg = _cfg(n, "emfac", critic_own_action="raw")
     raw = CRITIC_INPUTS["emfac"](dict(info), raw_cfg)
     o = obs.shape[-1]
     assert raw.out_dim == o + 2 + h

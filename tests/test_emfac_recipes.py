@@ -25,6 +25,11 @@ def test_recipe_resolves_with_paper_settings(algo, n):
 
     o = emfac_config(cfg)
     assert (o["high_action_dim"], o["attention_rate"]) == (4, 0.3)
+    assert o["critic_own_action"] == "raw"  # docs/learning.md; the paper's a_hat_i is one
+    from emfac.recipes import paper_overrides  # override away
+
+    paper = emfac_config(compose(f"{algo}_{n}v{n}", list(paper_overrides(algo))))
+    assert paper["critic_own_action"] == "high_level"
 
 
 @pytest.mark.parametrize("n", [2, 5])
@@ -34,10 +39,10 @@ def test_emfac_recipe_end_to_end(algo, n):
     _check_trained(trainer, algo)
 
 
-def test_raw_own_action_recipe_end_to_end():
-    trainer = start_run(compose("emfac_5v5", [*FAST, "algo.emfac.critic_own_action=raw"]))
+def test_paper_own_action_recipe_end_to_end():
+    trainer = start_run(compose("emfac_5v5", [*FAST, "algo.emfac.critic_own_action=high_level"]))
     o = trainer.info["obs_dim"]
-    assert trainer.qvalue[0].out_dim == o + 2 + 4
+    assert trainer.qvalue[0].out_dim == o + 4 + 4
     _check_trained(trainer, "emfac")
 
 
