@@ -10,15 +10,18 @@ stores it in the trainer's ``info`` dict under ``"emfac"``) and is shared by
   ``emfac/losses/representation.py``), which *trains* E_a, D_s, f_att and D_R with its own
   optimiser and freezes them after ``freeze_after`` updates.
 
-Every builder writes ``("defenders", "critic_input")`` = ``[s_i or s_hat_i, a_hat_i, ma_i]``
-of shape ``(*B, n, obs_dim + 2 h)`` (h = ``high_action_dim``):
+Every builder writes ``("defenders", "critic_input")`` = ``[s_i or s_hat_i, own, ma_i]`` of
+shape ``(*B, n, obs_dim + d + h)`` (h = ``high_action_dim``, d = 2), where ``own`` is the raw
+own action a_i (``critic_own_action: raw``, the default) or the paper's a_hat_i
+(``high_level``, then ``obs_dim + 2 h``; docs/learning.md measures both); ``critic_mean_action:
+none`` leaves ma_i out:
 
-| name              | observation part          | own  | mean high-level action          |
-|-------------------|---------------------------|------|---------------------------------|
-| `emfac`           | s_hat_i (top-k weighted)  | a_hat_i | sum_j w'_ij a_hat_j (top-k)  |
-| `emfac_wo_att_s`  | s_i (full observation)    | a_hat_i | sum_j w'_ij a_hat_j (top-k)  |
-| `emfac_wo_att_a`  | s_hat_i (top-k weighted)  | a_hat_i | (1/N_i) sum_{j in N(i)} a_hat_j |
-| `emfac_wo_att_as` | s_i (full observation)    | a_hat_i | (1/N_i) sum_{j in N(i)} a_hat_j |
+| name              | observation part          | mean high-level action          |
+|-------------------|---------------------------|---------------------------------|
+| `emfac`           | s_hat_i (top-k weighted)  | sum_j w'_ij a_hat_j (top-k)     |
+| `emfac_wo_att_s`  | s_i (full observation)    | sum_j w'_ij a_hat_j (top-k)     |
+| `emfac_wo_att_a`  | s_hat_i (top-k weighted)  | (1/N_i) sum_{j in N(i)} a_hat_j |
+| `emfac_wo_att_as` | s_i (full observation)    | (1/N_i) sum_{j in N(i)} a_hat_j |
 
 The builders read ``("defenders", "observation")`` and ``("defenders", "action")`` (the
 joint action, ``(*B, n, 2)``); the dynamics type is read back from the observation (index 8 =
@@ -28,8 +31,9 @@ serves its top-k weights per stored frame under ``("defenders", "attention_weigh
 (``cache_frozen_attention``); a builder that finds them there uses them instead of scoring.
 
 Gradients: f_att runs under ``no_grad``. E_a runs with *detached parameters*: the critic's
-loss never reaches E_a's weights, but the actor's loss still differentiates through
-a_hat_i = E_a(pi_i(o_i), type_i) (detaching E_a's *output* would cut the policy gradient).
+loss never reaches E_a's weights; with the ``high_level`` slot the actor's loss still
+differentiates through a_hat_i = E_a(pi_i(o_i), type_i) (detaching E_a's *output* would cut
+the policy gradient).
 With ``detach_mean_action`` (default), ma_i carries no gradient to the neighbours' actors.
 """
 from __future__ import annotations
@@ -198,9 +202,9 @@ class EMFACComponents(nn.Module):
 
 
 class EMFACCriticInput(CriticInputBuilder):
-    """[s_i or s_hat_i, a_hat_i, ma_i] for the per-agent critic MLP; out_dim = obs_dim + 2 h
-    (obs_dim + d + h with ``critic_own_action: raw``, where a_i takes a_hat_i's slot; without
-    the last h with ``critic_mean_action: none``).
+    """[s_i or s_hat_i, a_i or a_hat_i, ma_i] for the per-agent critic MLP; out_dim =
+    obs_dim + d + h with the raw own action, obs_dim + 2 h with a_hat_i (``critic_own_action``),
+    without the last h with ``critic_mean_action: none``.
 
     Holds the shared :class:`EMFACComponents` by reference (not as a submodule): its
     parameters are not part of the critic.
