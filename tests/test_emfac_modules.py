@@ -308,9 +308,9 @@ def _cfg(n, name, **emfac):
     return OmegaConf.merge(cfg, {"algo": {"emfac": {**SMALL, **emfac}}})
 
 
-@pytest.mark.parametrize("own", ["high_level", "raw"])
+@pytest.mark.parametrize("own_slot", ["high_level", "raw"])
 @pytest.mark.parametrize("name", list(VARIANTS))
-def test_critic_loss_never_changes_encoder_or_attention(name, own):
+def test_critic_loss_never_changes_encoder_or_attention(name, own_slot):
     """TD3 on the real environment: the critic and actor steps leave E_a, f_att untouched,
     while the actor still gets a policy gradient (through E_a with the ``high_level`` slot)."""
     from perimeter_defense import PerimeterDefenseEnv
@@ -324,10 +324,10 @@ def test_critic_loss_never_changes_encoder_or_attention(name, own):
     n = 3
     env = PerimeterDefenseEnv(n, batch_size=(8,), seed=0)
     info = env_info(env)
-    cfg = _cfg(n, name, critic_own_action=own)
+    cfg = _cfg(n, name, critic_own_action=own_slot)
     actor, qvalue = mlp_actor(info, cfg), make_qvalue(info, cfg)
     c = info["emfac"]
-    assert qvalue[0].out_dim == info["obs_dim"] + (4 if own == "high_level" else 2) + 4
+    assert qvalue[0].out_dim == info["obs_dim"] + (4 if own_slot == "high_level" else 2) + 4
     loss = td3_loss(actor, qvalue, info["action_spec"], cfg)
     own = {id(p) for p in c.parameters()}
     assert not own & {id(p) for p in loss.module.parameters()}

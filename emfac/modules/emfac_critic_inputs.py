@@ -83,6 +83,14 @@ def emfac_config(cfg) -> dict:
     return out
 
 
+def _choice(options: dict, key: str, choices: tuple[str, ...]) -> str:
+    """``options[key]``, refused unless it is one of ``choices``."""
+    if options[key] not in choices:
+        raise ValueError(f"algo.emfac.{key} must be {' or '.join(choices)}, "
+                         f"not {options[key]!r}")
+    return options[key]
+
+
 def _far_distance(info: dict) -> float:
     env = info.get("env")
     return float(getattr(getattr(env, "cfg", None), "obs_far_distance", 5.0))
@@ -110,14 +118,8 @@ class EMFACComponents(nn.Module):
                                           own_action_dim=h if o["decoder_own_action"] else 0)
         self.attention = AgentAttention(self.neighbourhood, obs_dim, o["attention_hidden"])
         self.reward_decoder = RewardDecoder(obs_dim, action_dim, o["decoder_hidden"])
-        if o["critic_own_action"] not in ("high_level", "raw"):
-            raise ValueError(f"algo.emfac.critic_own_action must be high_level or raw, "
-                             f"not {o['critic_own_action']!r}")
-        self.raw_own_action = o["critic_own_action"] == "raw"
-        if o["critic_mean_action"] not in ("embedded", "none"):
-            raise ValueError(f"algo.emfac.critic_mean_action must be embedded or none, "
-                             f"not {o['critic_mean_action']!r}")
-        self.mean_action = o["critic_mean_action"] == "embedded"
+        self.raw_own_action = _choice(o, "critic_own_action", ("raw", "high_level")) == "raw"
+        self.mean_action = _choice(o, "critic_mean_action", ("embedded", "none")) == "embedded"
         self.uses_attention = False  # set by a builder that weights by attention
         self._others = others_index(n_agents)
         self._obs_cache = None
@@ -188,11 +190,16 @@ class EMFACComponents(nn.Module):
     def critic_input(self, obs: torch.Tensor, action: torch.Tensor, weighted_obs: bool,
                      weighted_mean: bool, weights: torch.Tensor | None = None) -> torch.Tensor:
         s, mix = self.observation_side(obs, weighted_obs, weighted_mean, weights)
-        a_hat = self.encoder.encode_detached(action, self.types(obs))  # (*B, n, h)
-        src = a_hat.detach() if self.options["detach_mean_action"] else a_hat
-        own = action if self.raw_own_action else a_hat
+        types, detach = self.types(obs), self.options["detach_mean_action"]
+        # E_a runs only for the slots that read it; with the raw own action and a detached
+        # mean it needs no graph
+        a_hat = None if self.raw_own_action else self.encoder.encode_detached(action, types)
+        own = action if a_hat is None else a_hat  # (*B, n, d) or (*B, n, h)
         if not self.mean_action:
             return torch.cat([s, own], -1)
+        if a_hat is None:
+            a_hat = self.encoder.encode_detached(action.detach() if detach else action, types)
+        src = a_hat.detach() if detach else a_hat
         return torch.cat([s, own, mix @ src], -1)
 
     @property
@@ -216,8 +223,8 @@ class EMFACCriticInput(CriticInputBuilder):
         self.in_keys = [OBS, ACTION] + ([WEIGHTS] if (weighted_obs or weighted_mean) else [])
         self._ref = _SharedRef(components)
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
-        self.out_dim = (components.obs_dim + components.own_action_dim
-                        + components.high_action_dim * components.mean_action)
+        mean_dim = components.high_action_dim if components.mean_action else 0
+        self.out_dim = components.obs_dim + components.own_action_dim + mean_dim
         if weighted_obs or weighted_mean:
             components.uses_attention = True
 
