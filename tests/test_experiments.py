@@ -138,3 +138,15 @@ def test_type_share_against_hand_cases():
     half = torch.tensor([[2.0], [0], [0], [-2]])
     assert abs(type_share(half, types) - 0.5) < 1e-6
     assert type_share(half * 37.0, types) == pytest.approx(0.5)  # scale-free
+
+
+def test_the_ablation_trains_a_part_on_main_results_jobs(tmp_path):
+    """``seeds`` picks a part of the ablation; its jobs are main_results' at the big scale, so
+    a run trained by one experiment is not trained again by the other."""
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "algos=[mtmfac]"]
+    run_experiment("ablation", [*common, "seeds=[1]", f"out={tmp_path / 'ablation'}"])
+    assert [p.name.split("-")[1] for p in store.glob("*.json")] == ["s1"]
+    run_experiment("main_results", [*common, "scales=[3]", "seeds=[1]",
+                                    f"out={tmp_path / 'main'}"])
+    assert len(list((store / "runs").rglob("summary.json"))) == 1

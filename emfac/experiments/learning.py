@@ -295,13 +295,17 @@ def sensitivity(cfg, out: Path) -> None:
                    + "\n## Attention rate k\n\n" + markdown_table(b, cols))
 
 
-@experiment("ablation", {"algos": ABLATION_ALGOS})
+@experiment("ablation", {"algos": ABLATION_ALGOS, "seeds": None})
 def ablation(cfg, out: Path) -> None:
-    """EMFAC and its ablations (and MTMFAC) at the big scale: the paper's ablation table."""
+    """EMFAC and its ablations (and MTMFAC) at the big scale: the paper's ablation table.
+
+    ``seeds`` (default: the budget's) trains or draws a part; the jobs are ``main_results``'
+    at the big scale, so a store holding those runs is reused.
+    """
     b = BUDGETS[cfg.budget]
     scale = b["big_scale"]
     jobs = [job(a, scale, seed, cfg.budget) for a in available(list(cfg.algos))
-            for seed in b["seeds"]]
+            for seed in (cfg.seeds or b["seeds"])]
     results, missing = _run(cfg, jobs, out)
     final = _aggregate(_final_rows(results))
     write_csv(out / "ablation.csv", final)
