@@ -1,8 +1,9 @@
-# EMFAC: per-agent TD3 critics over the attention-weighted observation, the own high-level
-# action and the attention-weighted high-level mean action (E_a, f_att trained alternately by
-# the representation loss, then frozen). docs/emfac.md
-# EMFAC's own settings (high_action_dim 4, attention_rate 0.3, ...) are algo.emfac.* with the
-# defaults of emfac.modules.emfac_critic_inputs.DEFAULTS (the paper's values).
+# EMFAC: per-agent TD3 critics over the attention-weighted observation, the own action and the
+# attention-weighted high-level mean action (E_a, f_att trained alternately by the
+# representation loss, then frozen). docs/emfac.md
+# The own action is a_i itself by default, the paper's a_hat_i with
+# algo.emfac.critic_own_action=high_level. EMFAC's settings (high_action_dim, attention_rate,
+# ...) are algo.emfac.* in recipes/base.yaml, each with the paper's value beside it.
 algo:
   name: emfac
   critic_input: emfac

@@ -1,7 +1,8 @@
-# EMFAC ablation without attention on the observation: full observation, own high-level
-# action, attention-weighted high-level mean action. docs/emfac.md
-# EMFAC's own settings (high_action_dim 4, attention_rate 0.3, ...) are algo.emfac.* with the
-# defaults of emfac.modules.emfac_critic_inputs.DEFAULTS (the paper's values).
+# EMFAC ablation without attention on the observation: full observation, own action,
+# attention-weighted high-level mean action. docs/emfac.md
+# The own action is a_i itself by default, the paper's a_hat_i with
+# algo.emfac.critic_own_action=high_level. EMFAC's settings (high_action_dim, attention_rate,
+# ...) are algo.emfac.* in recipes/base.yaml, each with the paper's value beside it.
 algo:
   name: emfac_wo_att_s
   critic_input: emfac_wo_att_s
