@@ -150,3 +150,38 @@ def test_the_ablation_trains_a_part_on_main_results_jobs(tmp_path):
     run_experiment("main_results", [*common, "scales=[3]", "seeds=[1]",
                                     f"out={tmp_path / 'main'}"])
     assert len(list((store / "runs").rglob("summary.json"))) == 1
+
+
+def _train_by_hand(tmp_path, extra=()):
+    """What ``emfac train itd3_2v2 <the smoke job's overrides> trainer.num_threads=1`` makes."""
+    from emfac.experiments.learning import job
+    from emfac.recipes import compose
+    from emfac.trainer import start_run
+
+    j = job("itd3", 2, 0, "smoke")
+    cfg = compose(j.recipe, [*j.overrides, "trainer.num_threads=1", "trainer.progress=false",
+                             f"run.root={tmp_path / 'by_hand'}", *extra])
+    return j, start_run(cfg).train()
+
+
+def test_a_run_trained_by_hand_enters_the_store_as_its_job(tmp_path):
+    j, summary = _train_by_hand(tmp_path)
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "algos=[itd3]", f"out={tmp_path}"]
+    run_experiment("main_results", [*common, f"add_runs=[{summary['run_dir']}]"])
+    stored = json.loads((store / f"{j.key}.json").read_text())
+    assert stored["success_rate"] == summary["success_rate"]
+    assert stored["run_dir"] == summary["run_dir"]
+    assert len(stored["curve"]) >= 1
+    assert not (store / "runs").exists()  # nothing was trained again
+
+
+@pytest.mark.parametrize("extra, said", [(["trainer.tau=0.2"], "trainer.tau"),
+                                         (["trainer.num_threads=2"], "num_threads=2")])
+def test_a_run_that_is_not_the_job_is_refused_with_the_reason(tmp_path, extra, said):
+    _, summary = _train_by_hand(tmp_path, extra)
+    torch.set_num_threads(1)
+    with pytest.raises(ExperimentError, match=said):
+        run_experiment("main_results", ["budget=smoke", "workers=1", "algos=[itd3]",
+                                        f"out={tmp_path}", f"add_runs=[{summary['run_dir']}]"])
+    assert not list((tmp_path / "jobs").glob("*.json"))

@@ -12,6 +12,9 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
 - ``jobs``: the job store (default ``reports/jobs``, shared by every experiment, so ``rates``
   and ``runtime`` reuse ``main_results``' runs and ``ablation`` its EMFAC and MTMFAC runs;
   ``<out>/jobs`` when ``out`` is given);
+- ``add_runs``: folders of finished ``emfac train`` runs to store as the results of the jobs
+  whose configuration they have (one torch thread, the same keys on everything trained), so
+  a run trained by hand is not trained again (``emfac.experiments.runner.add_runs``);
 - the experiment's own keys (see each experiment's ``DEFAULTS``).
 
 Training runs are jobs cached in the job store by recipe and overrides: an interrupted
@@ -34,7 +37,7 @@ from emfac.registry import Registry
 EXPERIMENTS = Registry("experiment")
 BUDGETS = ("smoke", "local", "paper")
 COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "jobs": None,
-          "seed": 0, "train": True}
+          "seed": 0, "train": True, "add_runs": None}
 
 
 class ExperimentError(ValueError):

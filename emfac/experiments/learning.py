@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import experiment
+from . import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
-from .runner import Job, run_jobs
+from .runner import Job, add_runs, run_jobs
 
 # the paper's Section V-B algorithms, and EMFAC w/o EMF so that one grid holds every baseline
 PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
@@ -62,6 +62,13 @@ def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
 def _run(cfg, jobs, out):
     """The jobs' results, trained where missing; with ``train=false`` the stored ones only,
     and the keys of the others (for the summary to list)."""
+    if cfg.add_runs:
+        try:
+            added = add_runs(jobs, Path(cfg.jobs), list(cfg.add_runs))
+        except ValueError as e:
+            raise ExperimentError(str(e)) from None
+        for key in added:
+            print(f"added to {cfg.jobs}: {key}")
     results = run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers,
                        train=cfg.train)
     have = {r["key"] for r in results}

@@ -57,17 +57,98 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     from emfac.trainer import start_run, stop_on_signals
 
     torch.set_num_threads(1)
-    overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
-                 "checkpoint.save_buffer=false"]
-    trainer = start_run(compose(job.recipe, overrides))
+    trainer = start_run(compose(job.recipe, [*job.overrides, *_job_overrides(runs_root)]))
     if in_process:
         with stop_on_signals(trainer):
             summary = trainer.train()
     else:
         summary = trainer.train()
+    return _result(summary, job)
+
+
+def _job_overrides(runs_root: str) -> list[str]:
+    return [f"run.root={runs_root}", "trainer.progress=false", "checkpoint.save_buffer=false"]
+
+
+def _result(summary: dict, job: Job) -> dict:
     with open(Path(summary["run_dir"]) / "metrics.csv", newline="") as f:
         rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
     return {**summary, "key": job.key, "tags": job.tags, "curve": rows}
+
+
+# where a run lives and what it prints: no effect on what it trains. (A job runs on one torch
+# thread, set outside its config, so an added run must say trainer.num_threads=1.)
+_PLACE_KEYS = ("run.", "trainer.progress", "checkpoint.save_buffer", "trainer.num_threads")
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _config_difference(job: Job, run_cfg: dict) -> dict:
+    """``{key: (job's value, run's value)}`` over the keys that change what a run trains."""
+    from omegaconf import OmegaConf
+
+    from emfac.recipes import compose
+
+    want = _flat(OmegaConf.to_container(compose(job.recipe, job.overrides), resolve=True))
+    have = _flat(run_cfg)
+    return {k: (want.get(k, "<absent>"), have.get(k, "<absent>"))
+            for k in sorted(set(want) | set(have))
+            if not k.startswith(_PLACE_KEYS) and want.get(k, "<absent>") != have.get(k, "<absent>")}
+
+
+def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
+    """Store finished ``emfac train`` runs as the results of the jobs they are.
+
+    A run is a job's when its ``config.yaml`` equals the job's composed configuration on every
+    key that changes what is trained (all but ``run.*``, ``trainer.progress``,
+    ``checkpoint.save_buffer``), it ran on one torch thread (``trainer.num_threads=1``, as
+    jobs do: the thread count changes the floating-point sums) and it finished (its
+    ``summary.json`` has the job's frames). Its folder stays where it is. A job the store
+    already holds is left as it is. Returns the keys added; raises ``ValueError`` naming the
+    differing keys when a run is none of the jobs.
+    """
+    import yaml
+
+    from emfac.trainer import atomic_write
+
+    store_dir = Path(store_dir)
+    store_dir.mkdir(parents=True, exist_ok=True)
+    added = []
+    for run_dir in map(Path, run_dirs):
+        if not (run_dir / "summary.json").exists() or not (run_dir / "config.yaml").exists():
+            raise ValueError(f"{run_dir}: not a finished run (no summary.json or config.yaml)")
+        run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        summary = json.loads((run_dir / "summary.json").read_text())
+        if (run_cfg.get("trainer") or {}).get("num_threads") != 1:
+            raise ValueError(f"{run_dir}: trained with trainer.num_threads="
+                             f"{(run_cfg.get('trainer') or {}).get('num_threads')}; job runs use 1")
+        same = [j for j in jobs if j.recipe == run_cfg.get("recipe")
+                and f"seed={run_cfg.get('seed')}" in j.overrides]
+        if not same:
+            raise ValueError(f"{run_dir}: no job of recipe {run_cfg.get('recipe')!r} and seed "
+                             f"{run_cfg.get('seed')} in this experiment")
+        diffs = [(_config_difference(j, run_cfg), j) for j in same]
+        diff, job = min(diffs, key=lambda d: len(d[0]))
+        if diff:
+            listed = "; ".join(f"{k}: job {a!r}, run {b!r}" for k, (a, b) in diff.items())
+            raise ValueError(f"{run_dir}: differs from job {job.key}: {listed}")
+        if summary.get("frames") != run_cfg["trainer"]["total_frames"]:
+            raise ValueError(f"{run_dir}: stopped at {summary.get('frames')} of "
+                             f"{run_cfg['trainer']['total_frames']} frames")
+        target = store_dir / f"{job.key}.json"
+        if not target.exists():
+            summary["run_dir"] = str(run_dir.resolve())
+            atomic_write(target, json.dumps(_result(summary, job)) + "\n")
+            added.append(job.key)
+    return added
 
 
 def _num(v):
