@@ -57,17 +57,15 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     from emfac.trainer import start_run, stop_on_signals
 
     torch.set_num_threads(1)
-    trainer = start_run(compose(job.recipe, [*job.overrides, *_job_overrides(runs_root)]))
+    overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
+                 "checkpoint.save_buffer=false"]
+    trainer = start_run(compose(job.recipe, overrides))
     if in_process:
         with stop_on_signals(trainer):
             summary = trainer.train()
     else:
         summary = trainer.train()
     return _result(summary, job)
-
-
-def _job_overrides(runs_root: str) -> list[str]:
-    return [f"run.root={runs_root}", "trainer.progress=false", "checkpoint.save_buffer=false"]
 
 
 def _result(summary: dict, job: Job) -> dict:
@@ -99,9 +97,9 @@ def _config_difference(job: Job, run_cfg: dict) -> dict:
 
     want = _flat(OmegaConf.to_container(compose(job.recipe, job.overrides), resolve=True))
     have = _flat(run_cfg)
-    return {k: (want.get(k, "<absent>"), have.get(k, "<absent>"))
-            for k in sorted(set(want) | set(have))
-            if not k.startswith(_PLACE_KEYS) and want.get(k, "<absent>") != have.get(k, "<absent>")}
+    pairs = {k: (want.get(k, "<absent>"), have.get(k, "<absent>"))
+             for k in sorted(set(want) | set(have)) if not k.startswith(_PLACE_KEYS)}
+    return {k: (a, b) for k, (a, b) in pairs.items() if a != b}
 
 
 def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
@@ -127,11 +125,12 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
             raise ValueError(f"{run_dir}: not a finished run (no summary.json or config.yaml)")
         run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
         summary = json.loads((run_dir / "summary.json").read_text())
-        if (run_cfg.get("trainer") or {}).get("num_threads") != 1:
-            raise ValueError(f"{run_dir}: trained with trainer.num_threads="
-                             f"{(run_cfg.get('trainer') or {}).get('num_threads')}; job runs use 1")
+        threads = (run_cfg.get("trainer") or {}).get("num_threads")
+        if threads != 1:
+            raise ValueError(f"{run_dir}: trained with trainer.num_threads={threads}; "
+                             f"job runs use 1")
         same = [j for j in jobs if j.recipe == run_cfg.get("recipe")
-                and f"seed={run_cfg.get('seed')}" in j.overrides]
+                and j.tags.get("seed") == run_cfg.get("seed")]
         if not same:
             raise ValueError(f"{run_dir}: no job of recipe {run_cfg.get('recipe')!r} and seed "
                              f"{run_cfg.get('seed')} in this experiment")
