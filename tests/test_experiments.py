@@ -152,6 +152,21 @@ def test_the_ablation_trains_a_part_on_main_results_jobs(tmp_path):
     assert len(list((store / "runs").rglob("summary.json"))) == 1
 
 
+def test_the_sweeps_take_a_scale_and_a_part_of_their_seeds(tmp_path):
+    """``scale`` moves the ablation and the sensitivity sweep off the budget's big scale (the
+    paper's is 20) onto main_results' jobs of that scale; ``seeds`` trains a part of the sweep."""
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "scale=2", "seeds=[1]"]
+    out = run_experiment("sensitivity", [*common, "dims=[4]", "rates=[0.3]",
+                                         f"out={tmp_path / 'sens'}"])
+    assert [p.name.split("-")[:2] for p in store.glob("*.json")] == [["emfac_2v2", "s1"]]
+    assert (out / "summary.md").read_text().startswith("# Sensitivity at 2v2")
+    run_experiment("ablation", [*common, "algos=[mtmfac]", f"out={tmp_path / 'abl'}"])
+    run_experiment("main_results", ["budget=smoke", "workers=1", f"jobs={store}",
+                                    "algos=[mtmfac]", "seeds=[1]", f"out={tmp_path / 'main'}"])
+    assert len(list((store / "runs").rglob("summary.json"))) == 2  # main_results reused it
+
+
 def _train_by_hand(tmp_path, extra=()):
     """What ``emfac train itd3_2v2 <the smoke job's overrides> trainer.num_threads=1`` makes."""
     from emfac.experiments.learning import job

@@ -255,11 +255,15 @@ def runtime(cfg, out: Path) -> None:
         f"Each run trains {b['frames']} frames. ![runtime](runtime.png)", missing))
 
 
+def _big_scale(cfg) -> int:
+    """The scale of the ablation and the sensitivity sweep: ``scale``, or the budget's."""
+    return int(BUDGETS[cfg.budget]["big_scale"] if cfg.scale is None else cfg.scale)
+
+
 def _settings_experiment(cfg, out, title, settings, xlabel, fname):
-    b = BUDGETS[cfg.budget]
-    scale = b["big_scale"]
-    jobs = [job("emfac", scale, seed, cfg.budget, extra=ov, tag=str(x))
-            for x, ov in settings for seed in b["sweep_seeds"]]
+    seeds = list(cfg.seeds or BUDGETS[cfg.budget]["sweep_seeds"])
+    jobs = [job("emfac", _big_scale(cfg), seed, cfg.budget, extra=ov, tag=str(x))
+            for x, ov in settings for seed in seeds]
     results, missing = _run(cfg, jobs, out)
     tags = {j.key: j.tags for j in jobs}
     for r in results:  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
@@ -280,11 +284,12 @@ def _settings_experiment(cfg, out, title, settings, xlabel, fname):
     return final, missing
 
 
-@experiment("sensitivity", {"dims": None, "rates": None})
+@experiment("sensitivity", {"dims": None, "rates": None, "seeds": None, "scale": None})
 def sensitivity(cfg, out: Path) -> None:
     """EMFAC's sensitivity to the high-level action dimension (k = 0.3) and to k (dim 4).
 
-    ``dims`` and ``rates`` default to the budget's sweep (``BUDGETS``)."""
+    ``dims``, ``rates``, ``seeds`` and ``scale`` default to the budget's sweep (``BUDGETS``);
+    ``seeds`` trains or draws a part of it."""
     dims = list(cfg.dims or BUDGETS[cfg.budget]["dims"])
     ks = list(cfg.rates or BUDGETS[cfg.budget]["rates"])
     a, missing_a = _settings_experiment(cfg, out, "dim", [
@@ -296,21 +301,23 @@ def sensitivity(cfg, out: Path) -> None:
     cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
             "collision_rate_mean"]
     write_markdown(out / "summary.md",
-                   _summary("Sensitivity: high-level dimension", cfg, a, cols,
+                   _summary(f"Sensitivity at {_big_scale(cfg)}v{_big_scale(cfg)}: high-level "
+                            "dimension", cfg, a, cols,
                             "![dim](high_level_dim.png) ![k](attention_rate.png)",
                             list(dict.fromkeys(missing_a + missing_b)))
                    + "\n## Attention rate k\n\n" + markdown_table(b, cols))
 
 
-@experiment("ablation", {"algos": ABLATION_ALGOS, "seeds": None})
+@experiment("ablation", {"algos": ABLATION_ALGOS, "seeds": None, "scale": None})
 def ablation(cfg, out: Path) -> None:
     """EMFAC and its ablations (and MTMFAC) at the big scale: the paper's ablation table.
 
-    ``seeds`` (default: the budget's) trains or draws a part; the jobs are ``main_results``'
-    at the big scale, so a store holding those runs is reused.
+    ``seeds`` (default: the budget's) trains or draws a part; ``scale`` (default: the
+    budget's big scale; the paper's is 20) picks another. The jobs are ``main_results``' at
+    that scale, so a store holding those runs is reused.
     """
     b = BUDGETS[cfg.budget]
-    scale = b["big_scale"]
+    scale = _big_scale(cfg)
     jobs = [job(a, scale, seed, cfg.budget) for a in available(list(cfg.algos))
             for seed in (cfg.seeds or b["seeds"])]
     results, missing = _run(cfg, jobs, out)
