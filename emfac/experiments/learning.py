@@ -300,9 +300,9 @@ def sensitivity(cfg, out: Path) -> None:
         "attention rate k", "attention_rate")
     cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
             "collision_rate_mean"]
+    n = _big_scale(cfg)
     write_markdown(out / "summary.md",
-                   _summary(f"Sensitivity at {_big_scale(cfg)}v{_big_scale(cfg)}: high-level "
-                            "dimension", cfg, a, cols,
+                   _summary(f"Sensitivity at {n}v{n}: high-level dimension", cfg, a, cols,
                             "![dim](high_level_dim.png) ![k](attention_rate.png)",
                             list(dict.fromkeys(missing_a + missing_b)))
                    + "\n## Attention rate k\n\n" + markdown_table(b, cols))
