@@ -191,6 +191,27 @@ def test_a_run_trained_by_hand_enters_the_store_as_its_job(tmp_path):
     assert not (store / "runs").exists()  # nothing was trained again
 
 
+def test_a_run_of_one_half_of_the_sensitivity_sweep_enters_the_store(tmp_path):
+    """A run of the dimension sweep is not refused by the attention-rate sweep, whose jobs it
+    matches none of: the two halves are one experiment."""
+    from emfac.experiments.learning import job
+    from emfac.recipes import compose
+    from emfac.trainer import start_run
+
+    ov = ("algo.emfac.high_action_dim=2", "algo.emfac.attention_rate=0.3")
+    j = job("emfac", 2, 0, "smoke", extra=ov)
+    cfg = compose(j.recipe, [*j.overrides, "trainer.num_threads=1", "trainer.progress=false",
+                             f"run.root={tmp_path / 'by_hand'}"])
+    summary = start_run(cfg).train()
+    store = tmp_path / "store"
+    out = run_experiment("sensitivity", [
+        "budget=smoke", "workers=1", f"jobs={store}", "scale=2", "seeds=[0]", "dims=[2]",
+        "rates=[0.3]", "train=false", f"out={tmp_path / 'sens'}",
+        f"add_runs=[{summary['run_dir']}]"])
+    assert [p.name for p in store.glob("*.json")] == [f"{j.key}.json"]
+    assert "| 2 | 1 |" in (out / "summary.md").read_text()
+
+
 @pytest.mark.parametrize("extra, said", [(["trainer.tau=0.2"], "trainer.tau"),
                                          (["trainer.num_threads=2"], "num_threads=2")])
 def test_a_run_that_is_not_the_job_is_refused_with_the_reason(tmp_path, extra, said):

@@ -59,12 +59,14 @@ def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
                tags={"algo": algo, "scale": scale, "seed": seed, "setting": tag or ""})
 
 
-def _run(cfg, jobs, out):
+def _run(cfg, jobs, out, experiment_jobs=None):
     """The jobs' results, trained where missing; with ``train=false`` the stored ones only,
-    and the keys of the others (for the summary to list)."""
+    and the keys of the others (for the summary to list). ``add_runs`` are matched against
+    ``experiment_jobs`` (default ``jobs``): all of an experiment's jobs where it runs them in
+    parts, so a run of one part is not refused by another."""
     if cfg.add_runs:
         try:
-            added = add_runs(jobs, Path(cfg.jobs), list(cfg.add_runs))
+            added = add_runs(experiment_jobs or jobs, Path(cfg.jobs), list(cfg.add_runs))
         except ValueError as e:
             raise ExperimentError(str(e)) from None
         for key in added:
@@ -260,11 +262,16 @@ def _big_scale(cfg) -> int:
     return int(BUDGETS[cfg.budget]["big_scale"] if cfg.scale is None else cfg.scale)
 
 
-def _settings_experiment(cfg, out, title, settings, xlabel, fname):
+def _settings_jobs(cfg, settings) -> list[Job]:
+    """EMFAC's jobs of a sweep: ``settings`` is ``[(value, overrides), ...]``."""
     seeds = list(cfg.seeds or BUDGETS[cfg.budget]["sweep_seeds"])
-    jobs = [job("emfac", _big_scale(cfg), seed, cfg.budget, extra=ov, tag=str(x))
+    return [job("emfac", _big_scale(cfg), seed, cfg.budget, extra=ov, tag=str(x))
             for x, ov in settings for seed in seeds]
-    results, missing = _run(cfg, jobs, out)
+
+
+def _settings_experiment(cfg, out, settings, xlabel, fname, experiment_jobs):
+    jobs = _settings_jobs(cfg, settings)
+    results, missing = _run(cfg, jobs, out, experiment_jobs)
     tags = {j.key: j.tags for j in jobs}
     for r in results:  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
         r["tags"] = tags[r["key"]]
@@ -292,12 +299,15 @@ def sensitivity(cfg, out: Path) -> None:
     ``seeds`` trains or draws a part of it."""
     dims = list(cfg.dims or BUDGETS[cfg.budget]["dims"])
     ks = list(cfg.rates or BUDGETS[cfg.budget]["rates"])
-    a, missing_a = _settings_experiment(cfg, out, "dim", [
-        (d, (f"algo.emfac.high_action_dim={d}", "algo.emfac.attention_rate=0.3")) for d in dims],
-        "high-level action dimension", "high_level_dim")
-    b, missing_b = _settings_experiment(cfg, out, "k", [
-        (k, ("algo.emfac.high_action_dim=4", f"algo.emfac.attention_rate={k}")) for k in ks],
-        "attention rate k", "attention_rate")
+    dim_sweep = [(d, (f"algo.emfac.high_action_dim={d}", "algo.emfac.attention_rate=0.3"))
+                 for d in dims]
+    k_sweep = [(k, ("algo.emfac.high_action_dim=4", f"algo.emfac.attention_rate={k}"))
+               for k in ks]
+    both = _settings_jobs(cfg, dim_sweep) + _settings_jobs(cfg, k_sweep)
+    a, missing_a = _settings_experiment(cfg, out, dim_sweep, "high-level action dimension",
+                                        "high_level_dim", both)
+    b, missing_b = _settings_experiment(cfg, out, k_sweep, "attention rate k",
+                                        "attention_rate", both)
     cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
             "collision_rate_mean"]
     n = _big_scale(cfg)
