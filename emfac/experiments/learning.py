@@ -59,14 +59,12 @@ def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
                tags={"algo": algo, "scale": scale, "seed": seed, "setting": tag or ""})
 
 
-def _run(cfg, jobs, out, experiment_jobs=None):
+def _run(cfg, jobs, out):
     """The jobs' results, trained where missing; with ``train=false`` the stored ones only,
-    and the keys of the others (for the summary to list). ``add_runs`` are matched against
-    ``experiment_jobs`` (default ``jobs``): all of an experiment's jobs where it runs them in
-    parts, so a run of one part is not refused by another."""
+    and the keys of the others (for the summary to list)."""
     if cfg.add_runs:
         try:
-            added = add_runs(experiment_jobs or jobs, Path(cfg.jobs), list(cfg.add_runs))
+            added = add_runs(jobs, Path(cfg.jobs), list(cfg.add_runs))
         except ValueError as e:
             raise ExperimentError(str(e)) from None
         for key in added:
@@ -269,13 +267,12 @@ def _settings_jobs(cfg, settings) -> list[Job]:
             for x, ov in settings for seed in seeds]
 
 
-def _settings_experiment(cfg, out, settings, xlabel, fname, experiment_jobs):
-    jobs = _settings_jobs(cfg, settings)
-    results, missing = _run(cfg, jobs, out, experiment_jobs)
+def _settings_summary(results, jobs, settings, xlabel, out, fname):
+    """One sweep's table and figure from the results of all of the experiment's jobs."""
     tags = {j.key: j.tags for j in jobs}
-    for r in results:  # a run shared by both sweeps (dim 4, k 0.3) is tagged here
-        r["tags"] = tags[r["key"]]
-    final = _aggregate(_final_rows(results))
+    # a run shared by both sweeps (dim 4, k 0.3) takes each sweep's tag in its own copy
+    mine = [{**r, "tags": tags[r["key"]]} for r in results if r["key"] in tags]
+    final = _aggregate(_final_rows(mine))
     write_csv(out / f"{fname}.csv", final)
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.1))
@@ -288,7 +285,7 @@ def _settings_experiment(cfg, out, settings, xlabel, fname, experiment_jobs):
         ax.set_xlabel(xlabel)
         ax.set_title(metric.replace("_", " "))
     save_png(fig, out / f"{fname}.png")
-    return final, missing
+    return final
 
 
 @experiment("sensitivity", {"dims": None, "rates": None, "seeds": None, "scale": None})
@@ -303,18 +300,19 @@ def sensitivity(cfg, out: Path) -> None:
                  for d in dims]
     k_sweep = [(k, ("algo.emfac.high_action_dim=4", f"algo.emfac.attention_rate={k}"))
                for k in ks]
-    both = _settings_jobs(cfg, dim_sweep) + _settings_jobs(cfg, k_sweep)
-    a, missing_a = _settings_experiment(cfg, out, dim_sweep, "high-level action dimension",
-                                        "high_level_dim", both)
-    b, missing_b = _settings_experiment(cfg, out, k_sweep, "attention rate k",
-                                        "attention_rate", both)
+    dim_jobs, k_jobs = _settings_jobs(cfg, dim_sweep), _settings_jobs(cfg, k_sweep)
+    # one run of the whole sweep, so a run added by hand is matched against both halves
+    results, missing = _run(cfg, list({j.key: j for j in dim_jobs + k_jobs}.values()), out)
+    a = _settings_summary(results, dim_jobs, dim_sweep, "high-level action dimension", out,
+                          "high_level_dim")
+    b = _settings_summary(results, k_jobs, k_sweep, "attention rate k", out, "attention_rate")
     cols = ["setting", "seeds", "test_reward_mean", "test_reward_std", "success_rate_mean",
             "collision_rate_mean"]
     n = _big_scale(cfg)
     write_markdown(out / "summary.md",
                    _summary(f"Sensitivity at {n}v{n}: high-level dimension", cfg, a, cols,
                             "![dim](high_level_dim.png) ![k](attention_rate.png)",
-                            list(dict.fromkeys(missing_a + missing_b)))
+                            missing)
                    + "\n## Attention rate k\n\n" + markdown_table(b, cols))
 
 
