@@ -167,6 +167,24 @@ def test_the_sweeps_take_a_scale_and_a_part_of_their_seeds(tmp_path):
     assert len(list((store / "runs").rglob("summary.json"))) == 2  # main_results reused it
 
 
+def test_the_sweeps_default_point_is_main_results_emfac_run(tmp_path):
+    """Dimension 4 at k 0.3 is EMFAC's recipe as it stands: the sweep takes main_results'
+    run for it instead of training the same configuration again under another key, and a
+    setting that changes the recipe is still a job of its own."""
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "seeds=[0]"]
+    run_experiment("main_results", [*common, "algos=[emfac]", "scales=[2]",
+                                    f"out={tmp_path / 'main'}"])
+    [stored] = [p.name for p in store.glob("*.json")]
+    out = run_experiment("sensitivity", [*common, "scale=2", "dims=[4,2]", "rates=[0.3]",
+                                         "train=false", f"out={tmp_path / 'sens'}"])
+    assert [p.name for p in store.glob("*.json")] == [stored]
+    summary = (out / "summary.md").read_text()
+    assert "| 4 | 1 |" in summary
+    assert "emfac_2v2-s0-" in summary.split("| 4 | 1 |")[-1]  # dimension 2: listed as missing
+    assert stored.removesuffix(".json") not in summary.split("| 4 | 1 |")[-1]
+
+
 def _train_by_hand(tmp_path, extra=()):
     """What ``emfac train itd3_2v2 <the smoke job's overrides> trainer.num_threads=1`` makes."""
     from emfac.experiments.learning import job

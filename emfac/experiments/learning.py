@@ -261,9 +261,23 @@ def _big_scale(cfg) -> int:
 
 
 def _settings_jobs(cfg, settings) -> list[Job]:
-    """EMFAC's jobs of a sweep: ``settings`` is ``[(value, overrides), ...]``."""
+    """EMFAC's jobs of a sweep: ``settings`` is ``[(value, overrides), ...]``.
+
+    A setting whose overrides leave the recipe as it is (dimension 4 at k 0.3 today) is
+    main_results' EMFAC job, so the sweep reuses that run instead of training the same
+    configuration again under a second key."""
+    from omegaconf import OmegaConf
+
+    from emfac.recipes import compose
+
     seeds = list(cfg.seeds or BUDGETS[cfg.budget]["sweep_seeds"])
-    return [job("emfac", _big_scale(cfg), seed, cfg.budget, extra=ov, tag=str(x))
+    n = _big_scale(cfg)
+    recipe = OmegaConf.to_container(compose(f"emfac_{n}v{n}"))
+
+    def extra(ov):
+        return () if OmegaConf.to_container(compose(f"emfac_{n}v{n}", ov)) == recipe else ov
+
+    return [job("emfac", n, seed, cfg.budget, extra=extra(ov), tag=str(x))
             for x, ov in settings for seed in seeds]
 
 
