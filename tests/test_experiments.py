@@ -181,8 +181,9 @@ def test_the_sweeps_default_point_is_main_results_emfac_run(tmp_path):
     assert [p.name for p in store.glob("*.json")] == [stored]
     summary = (out / "summary.md").read_text()
     assert "| 4 | 1 |" in summary
-    assert "emfac_2v2-s0-" in summary.split("| 4 | 1 |")[-1]  # dimension 2: listed as missing
-    assert stored.removesuffix(".json") not in summary.split("| 4 | 1 |")[-1]
+    after_the_table = summary.split("| 4 | 1 |")[-1]
+    assert "emfac_2v2-s0-" in after_the_table  # dimension 2: listed as missing
+    assert stored.removesuffix(".json") not in after_the_table
 
 
 def _train_by_hand(tmp_path, extra=()):

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
-from .runner import Job, add_runs, run_jobs
+from .runner import Job, add_runs, config_difference, run_jobs
 
 # the paper's Section V-B algorithms, and EMFAC w/o EMF so that one grid holds every baseline
 PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
@@ -272,10 +272,12 @@ def _settings_jobs(cfg, settings) -> list[Job]:
 
     seeds = list(cfg.seeds or BUDGETS[cfg.budget]["sweep_seeds"])
     n = _big_scale(cfg)
-    recipe = OmegaConf.to_container(compose(f"emfac_{n}v{n}"))
+    recipe = f"emfac_{n}v{n}"
+    as_it_is = OmegaConf.to_container(compose(recipe), resolve=True)
 
     def extra(ov):
-        return () if OmegaConf.to_container(compose(f"emfac_{n}v{n}", ov)) == recipe else ov
+        # the store's own test of "the same configuration", as add_runs applies it
+        return ov if config_difference(Job(key="", recipe=recipe, overrides=ov), as_it_is) else ()
 
     return [job("emfac", n, seed, cfg.budget, extra=extra(ov), tag=str(x))
             for x, ov in settings for seed in seeds]

@@ -89,7 +89,7 @@ def _flat(d, prefix=""):
     return out
 
 
-def _config_difference(job: Job, run_cfg: dict) -> dict:
+def config_difference(job: Job, run_cfg: dict) -> dict:
     """``{key: (job's value, run's value)}`` over the keys that change what a run trains."""
     from omegaconf import OmegaConf
 
@@ -134,7 +134,7 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
         if not same:
             raise ValueError(f"{run_dir}: no job of recipe {run_cfg.get('recipe')!r} and seed "
                              f"{run_cfg.get('seed')} in this experiment")
-        diffs = [(_config_difference(j, run_cfg), j) for j in same]
+        diffs = [(config_difference(j, run_cfg), j) for j in same]
         diff, job = min(diffs, key=lambda d: len(d[0]))
         if diff:
             listed = "; ".join(f"{k}: job {a!r}, run {b!r}" for k, (a, b) in diff.items())
