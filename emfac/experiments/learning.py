@@ -279,8 +279,9 @@ def _settings_jobs(cfg, settings) -> list[Job]:
         # the store's own test of "the same configuration", as add_runs applies it
         return ov if config_difference(Job(key="", recipe=recipe, overrides=ov), as_it_is) else ()
 
-    return [job("emfac", n, seed, cfg.budget, extra=extra(ov), tag=str(x))
-            for x, ov in settings for seed in seeds]
+    kept = [(x, extra(ov)) for x, ov in settings]  # one composition per setting, not per seed
+    return [job("emfac", n, seed, cfg.budget, extra=ov, tag=str(x))
+            for x, ov in kept for seed in seeds]
 
 
 def _settings_summary(results, jobs, settings, xlabel, out, fname):
