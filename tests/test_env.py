@@ -292,6 +292,27 @@ def test_extra_target_features_switch():
     assert torch.allclose(extra[..., 3:6].norm(dim=-1), torch.full((2, 3), env.cfg.attacker_speed))
 
 
+def test_turn_rate_switch_carries_the_rate_over_omega_max():
+    from perimeter_defense.dynamics import dynamics_table
+
+    types = (8, 0, 12)  # acceleration, missile, velocity
+    env = PerimeterDefenseEnv(3, batch_size=(2,), seed=0, obs_turn_rate=True,
+                              obs_extra_target_features=True, dynamics_types=types)
+    check_env_specs(env, seed=None)
+    td = env.reset()
+    assert td[GROUP, "observation"].shape == (2, 3, 3 * 3 + 17)
+    for _ in range(6):
+        td[GROUP, "action"] = torch.tensor([[0.7, -0.4]]).expand(2, 3, 2).clone()
+        td = env.step(td)["next"]
+    rate = td[GROUP, "observation"][..., env.obs_layout["turn_rate"]]
+    omega = torch.tensor([dynamics_table()[t].omega_max for t in types])
+    expected = td[GROUP, "turn_rate"] / omega.view(1, 3, 1)
+    assert torch.allclose(rate[:, :2], expected[:, :2], atol=1e-6)
+    assert rate[:, 0].abs().max() > 0.1  # the acceleration type has spun up
+    assert (rate[:, 2] == 0).all()  # a velocity type has no rate state
+    assert rate.abs().max() <= 1 + 1e-6
+
+
 def test_attackers_ignore_the_wind_and_replanning_moves_the_breach_point():
     def attackers(**kw):
         env = PerimeterDefenseEnv(3, batch_size=(2,), seed=4, **kw)

@@ -67,6 +67,10 @@ class GameConfig:
     # Observation
     obs_extra_target_features: bool = False
     """Append the breach point relative to self (3) and the attacker's velocity (3)."""
+    obs_turn_rate: bool = False
+    """Append the own turn rate (yaw, pitch) as a share of the type's maximum rate, in
+    [-1, 1]: the state of the acceleration types' second-order heading, which the paper's
+    observation leaves out (0 for the velocity types, whose heading has no rate state)."""
     obs_far_distance: float = 5.0
     """Distance written in the block of a defender that is gone (spent)."""
     # Faults of a real deployment (docs/environment.md, "Faults"); all off by default. Their

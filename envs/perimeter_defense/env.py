@@ -23,6 +23,7 @@ from torchrl.envs import EnvBase
 from .config import GameConfig
 from .dynamics import (
     N_TYPES,
+    VELOCITY,
     DynamicsParams,
     direction_angles,
     heading_vector,
@@ -39,17 +40,24 @@ SELF_DIM = 9
 OTHER_DIM = 3
 TARGET_DIM = 3
 EXTRA_DIM = 6
+TURN_RATE_DIM = 2
 DEFENDER_STATE_DIM = 13
 ATTACKER_STATE_DIM = 7
 
 
-def observation_layout(n_defenders: int, extra: bool = False) -> dict[str, slice]:
+def observation_layout(n_defenders: int, extra: bool = False,
+                       turn_rate: bool = False) -> dict[str, slice]:
     """Slices of the per-defender observation vector.
 
     ``self``: x, y, z, yaw, pitch, vx, vy, vz, type / 15; ``others``: (distance, relative pitch,
     relative yaw) for each other defender j != i in index order, 3 floats each; ``target``:
     (distance, relative pitch, relative yaw) of the assigned attacker; ``extra`` (only with
-    ``obs_extra_target_features``): the breach point minus own position, the attacker's velocity.
+    ``obs_extra_target_features``): the breach point minus own position, the attacker's velocity;
+    ``turn_rate`` (only with ``obs_turn_rate``): the own yaw and pitch rate over the type's
+    maximum rate.
+
+    >>> observation_layout(3, turn_rate=True)
+    {'self': slice(0, 9, None), 'others': slice(9, 15, None), 'target': slice(15, 18, None), 'turn_rate': slice(18, 20, None)}
     """
     o = SELF_DIM + OTHER_DIM * (n_defenders - 1)
     layout = {
@@ -57,8 +65,12 @@ def observation_layout(n_defenders: int, extra: bool = False) -> dict[str, slice
         "others": slice(SELF_DIM, o),
         "target": slice(o, o + TARGET_DIM),
     }
+    end = o + TARGET_DIM
     if extra:
-        layout["extra"] = slice(o + TARGET_DIM, o + TARGET_DIM + EXTRA_DIM)
+        layout["extra"] = slice(end, end + EXTRA_DIM)
+        end += EXTRA_DIM
+    if turn_rate:
+        layout["turn_rate"] = slice(end, end + TURN_RATE_DIM)
     return layout
 
 
@@ -103,10 +115,8 @@ class PerimeterDefenseEnv(EnvBase):
         self.n_defenders = n = n_defenders
         self.n_attackers = m = n_attackers
         self.n_envs = E = int(math.prod(batch_size)) if len(batch_size) else 1
-        self.obs_layout = observation_layout(n, cfg.obs_extra_target_features)
-        self.obs_dim = self.obs_layout["target"].stop + (
-            EXTRA_DIM if cfg.obs_extra_target_features else 0
-        )
+        self.obs_layout = observation_layout(n, cfg.obs_extra_target_features, cfg.obs_turn_rate)
+        self.obs_dim = max(s.stop for s in self.obs_layout.values())
         self.state_dim = DEFENDER_STATE_DIM * n + ATTACKER_STATE_DIM * m
         self.params = DynamicsParams(cfg.speed_scale, device=self.device)
         if cfg.actuator_tau_scale != 1.0:
@@ -542,6 +552,11 @@ class PerimeterDefenseEnv(EnvBase):
             extra = obs[..., L["extra"]]
             extra[..., 0:3] = self._gather_attackers(self.a_breach) - self.d_pos
             extra[..., 3:6] = self._gather_attackers(self.a_vel)
+        if "turn_rate" in L:
+            omega = self.params.omega_max[self.d_type].unsqueeze(-1)
+            has_rate = (omega > 0) & (self.params.paradigm[self.d_type] != VELOCITY).unsqueeze(-1)
+            obs[..., L["turn_rate"]] = torch.where(
+                has_rate, self.d_rate / omega.clamp_min(1e-6), torch.zeros_like(self.d_rate))
         return obs
 
     def _sense(self, obs: torch.Tensor, reset_idx: torch.Tensor | None) -> torch.Tensor:
