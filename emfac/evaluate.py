@@ -6,6 +6,9 @@ the root of ``td["next"]``) at each game's first ``done``, never recomputed here
 averaged over ``eval.episodes`` episodes. The rule-based recipe goes through this same code.
 Every environment has ``episode_reward`` (the test reward: the mean over agents of the
 episode return); the other fields are reported only where the environment has them.
+Where the group reports ``intercepted`` and ``dynamics_type`` (the perimeter game), the share
+of defenders that intercepted is also split by control variant, ``success_<variant>``
+(``perimeter_defense.dynamics.CONTROL_NAMES``): where a learner loses its duels.
 """
 from __future__ import annotations
 
@@ -24,6 +27,9 @@ SUMMARY = {"success_rate": ("success_rate", "success_rate_std"),
            "breaches": ("breaches", None)}
 
 
+PER_AGENT = (("defenders", "intercepted"), ("defenders", "dynamics_type"))
+
+
 def outcome_keys(env) -> tuple[str, ...]:
     """The outcome fields of ``METRICS`` that ``env`` reports (``episode_reward`` always)."""
     have = env.full_observation_spec.keys()
@@ -40,6 +46,8 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
     else:
         env.set_seed(int(cfg.eval.seed))  # the same games at every evaluation
     values = {k: [] for k in outcome_keys(env)}
+    per_agent = all(k in env.full_observation_spec.keys(True) for k in PER_AGENT)
+    caught, types = [], []
     lengths = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(rounds):
@@ -57,6 +65,9 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
                     for k, got in values.items():
                         got.append(nxt[k].reshape(num_envs)[new])
                     lengths.append(steps[new].clone())
+                    if per_agent:
+                        caught.append(nxt[PER_AGENT[0]].reshape(num_envs, -1)[new])
+                        types.append(nxt[PER_AGENT[1]].reshape(num_envs, -1)[new])
                     finished |= new
                 if finished.all():
                     break
@@ -72,5 +83,27 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
     out.update({SUMMARY[k][1]: x.std(unbiased=False).item()
                 for k, x in cat.items() if SUMMARY[k][1]})
     out["episode_length"] = torch.cat(lengths)[:episodes].double().mean().item()
+    if per_agent:
+        out.update(success_by_control(torch.cat(caught)[:episodes], torch.cat(types)[:episodes]))
     out["episodes"] = episodes
+    return out
+
+
+def success_by_control(intercepted: torch.Tensor, types: torch.Tensor) -> dict:
+    """The share of defenders that intercepted, per control variant (``type // 4``).
+
+    ``intercepted`` (games, n) bool and ``types`` (games, n) int64 at each game's end; a
+    variant that no defender had is left out.
+
+    >>> success_by_control(torch.tensor([[True, False, True]]), torch.tensor([[0, 9, 10]]))
+    {'success_missile_agile': 1.0, 'success_acceleration': 0.5}
+    """
+    from perimeter_defense.dynamics import CONTROL_NAMES
+
+    control = types // 4
+    out = {}
+    for c, name in enumerate(CONTROL_NAMES):
+        mask = control == c
+        if mask.any():
+            out[f"success_{name}"] = intercepted[mask].double().mean().item()
     return out

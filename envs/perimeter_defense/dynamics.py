@@ -47,6 +47,8 @@ _CONTROLS = (
     ("acceleration", ACCELERATION, 2.5, 6.0),
     ("velocity", VELOCITY, 0.0, 0.0),
 )
+CONTROL_NAMES = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
+"""The four control variants, ``type // 4`` (the summaries' ``success_<name>`` keys)."""
 _SPEEDS = (0.3, 0.4)  # R/s, before GameConfig.speed_scale
 _WIND_GAINS = (0.5, 1.5)
 _TAU = 0.2  # s, autopilot time constant

@@ -1,0 +1,13 @@
+"""The ``>>>`` examples of the public modules run as tests."""
+import doctest
+import importlib
+
+import pytest
+
+MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate"]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_docstring_examples(name):
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
