@@ -132,3 +132,23 @@ def rule_based_actor(info: dict, cfg):
         raise RecipeError(f"recipe {cfg.recipe!r}: env.name={cfg.env.name!r} has no "
                           "rule-based policy")
     return entry.rule_based()(info["env"], dodge=cfg.algo.dodge)
+
+
+def _planner(info: dict, cfg, privileged: bool):
+    if cfg.env.name != "perimeter_defense":
+        raise RecipeError(f"recipe {cfg.recipe!r}: the planner plays the perimeter game only, "
+                          f"not env.name={cfg.env.name!r}")
+    from perimeter_defense.planner import InterceptPlanner
+
+    return InterceptPlanner(info["env"], privileged=privileged,
+                            memory=privileged or bool(cfg.algo.planner_memory))
+
+
+def planner_actor(info: dict, cfg):
+    """The privileged reference planner (reads the simulator's state; docs/learning.md)."""
+    return _planner(info, cfg, privileged=True)
+
+
+def planner_obs_actor(info: dict, cfg):
+    """The reference planner on the actor's observation only, with a memory."""
+    return _planner(info, cfg, privileged=False)

@@ -71,6 +71,8 @@ class Registry(Mapping):
 ACTORS = Registry("actor", {
     "mlp": "emfac.modules.actors:mlp_actor",
     "rule_based": "emfac.envs:rule_based_actor",
+    "planner": "emfac.envs:planner_actor",
+    "planner_obs": "emfac.envs:planner_obs_actor",
 })
 
 CRITIC_INPUTS = Registry("critic input builder", {
