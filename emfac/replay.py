@@ -36,12 +36,15 @@ from torchrl.data.replay_buffers import RandomSampler
 OBS_KEYS = (("defenders", "observation"), "state")
 NEXT_KEYS = (("defenders", "reward"), ("defenders", "done"), ("defenders", "terminated"))
 ROOT_KEYS = (("defenders", "action"),)
+ACTING_KEY = ("defenders", "acting")
+"""(..., n, 1) bool: the defender was live when it acted (not done at the step's start)."""
 
 
 class ObsOnceReplay:
     def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
-                 n_agents: int, margin: float = 0.05):
+                 n_agents: int, margin: float = 0.05, store_acting: bool = False):
         self.capacity = int(capacity)
+        self.store_acting = store_acting  # keep ACTING_KEY (the losses' done-agent mask)
         self.batch_size = int(batch_size)
         self.n_agents = n_agents
         self.obs_capacity = math.ceil(capacity * (1 + 1 / steps_per_batch + margin))
@@ -90,6 +93,9 @@ class ObsOnceReplay:
         g_next = g_cur + 1
         g_next[need] = self._write_obs(nxt[need])
         tr = batch.select(*ROOT_KEYS, *[("next", *k) for k in NEXT_KEYS]).reshape(E * T)
+        if self.store_acting:
+            done = batch.get(("defenders", "done"))
+            tr.set(ACTING_KEY, ~done.reshape(E * T, *done.shape[2:]))
         tr.set("obs_index", g_cur)
         tr.set("next_index", g_next)
         self.transitions.extend(tr)
@@ -145,6 +151,9 @@ class ObsOnceReplay:
     def load_state_dict(self, sd: dict) -> None:
         if sd["obs_capacity"] != self.obs_capacity or sd["capacity"] != self.capacity:
             raise ValueError("replay buffer capacity changed since the checkpoint")
+        stored = (sd.get("transitions") or {}).get("data", {})
+        if self.store_acting and stored and "acting" not in stored.get("defenders", {}):
+            raise ValueError("the buffer was saved without the done-agent flag")
         if sd.get("format", 1) == 1:  # whole storages, as written before format 2
             self.frames.load_state_dict(sd["frames"])
             self.transitions.load_state_dict(sd["transitions"])

@@ -185,7 +185,8 @@ class Trainer:
         self.actor_update = ACTOR_UPDATES.get_or_raise(cfg.algo.actor_update)(self)
         steps_per_batch = cfg.trainer.frames_per_batch // cfg.env.num_envs
         self.buffer = ObsOnceReplay(
-            cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"])
+            cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"],
+            store_acting=bool(cfg.algo.mask_done_agents))
         self.aux_losses = [AUX_LOSSES.get_or_raise(n)(self) for n in cfg.algo.aux_losses]
         sigma = float(cfg.algo.exploration_noise)
         self.noise = AdditiveGaussianModule(

@@ -329,7 +329,7 @@ def _team_offpolicy(loss, value_loss, actor_loss, critic_name, cfg):
     from emfac.losses import offpolicy
 
     return offpolicy(loss, lambda td: value_loss(add_team_targets(td)), actor_loss, critic_name,
-                     TEAM_KEYS, cfg)
+                     TEAM_KEYS, cfg, per_agent=False)
 
 
 def td3_team_loss(actor, qvalue, action_spec, cfg):

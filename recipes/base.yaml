@@ -42,9 +42,11 @@ algo:
   num_qvalue_nets: 2
   vmap_critics: true   # TD3: vmap over the twin critics (false: TorchRL's plain loop)
   policy_delay: 2      # TD3 delayed policy (and target) updates
+  mask_done_agents: false  # true: rows of defenders already done enter no loss (HARL's mask)
   action_penalty: 0.0  # actor loss + this * mean(a^2) (HER's action_l2); paper: 0
   loss_function: l2
   dodge: true          # rule_based only
+  planner_memory: true # planner_obs only: false makes it a memoryless law, as an MLP actor is
   emfac:               # EMFAC and its ablations (docs/emfac.md)
     high_action_dim: 4             # the paper: 4
     attention_rate: 0.3            # k, the paper: 0.3; count = floor(k (n-1)), see min_keep

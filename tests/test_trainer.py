@@ -195,3 +195,55 @@ def test_a_checkpoint_of_another_recipe_is_refused_clearly():
     other = Trainer(compose("matd3_2v2", TINY), trainer.run_dir)
     with pytest.raises(RuntimeError, match="does not fit the networks of 'matd3_2v2'"):
         other.load_checkpoint()
+
+
+@pytest.mark.parametrize("algo", ["itd3", "iddpg"])
+def test_done_agent_mask_keeps_done_rows_out_of_both_losses(algo):
+    """With algo.mask_done_agents, a row whose defender was done when it acted changes
+    neither loss; without it, it does."""
+    from emfac.replay import ACTING_KEY
+
+    def losses(mask, poison):
+        torch.manual_seed(0)
+        tr = _trainer(algo, 3, [f"algo.mask_done_agents={str(mask).lower()}",
+                                "env.kwargs.max_steps=400"])  # long enough for breaches
+        with torch.no_grad():
+            td = tr.env.rollout(80, tr.explore, break_when_any_done=False)
+        tr.buffer.store_acting = True  # the flag itself, in both cases
+        tr.buffer.extend(td)
+        torch.manual_seed(1)
+        batch = tr.buffer.sample(512)
+        acting = batch.get(ACTING_KEY)
+        if poison:  # what a done row holds must not matter to a masked loss
+            r = batch.get(("next", "defenders", "reward"))
+            batch.set(("next", "defenders", "reward"), torch.where(acting, r, r + 100.0))
+        torch.manual_seed(2)
+        value = tr.loss.value_loss(batch.clone())
+        torch.manual_seed(2)
+        actor = tr.loss.actor_loss(batch.clone())
+        return value.item(), actor.item(), acting
+
+    v0, a0, acting = losses(True, poison=False)
+    assert 0 < (~acting).sum() < acting.numel()  # the rollout has done rows, not only
+    v1, a1, _ = losses(True, poison=True)
+    assert v1 == pytest.approx(v0, rel=1e-6) and a1 == pytest.approx(a0, rel=1e-6)
+    u0, _, _ = losses(False, poison=False)
+    u1, _, _ = losses(False, poison=True)
+    assert u1 > 10 * u0
+
+
+def test_acting_flag_is_the_defender_live_at_the_step_start():
+    from emfac.replay import ACTING_KEY, ObsOnceReplay
+
+    tr = _trainer("itd3", 3, ["env.kwargs.max_steps=400"])
+    with torch.no_grad():
+        td = tr.env.rollout(80, tr.explore, break_when_any_done=False)
+    buf = ObsOnceReplay(1000, 16, 80, 3, store_acting=True)
+    buf.extend(td)
+    stored = buf.transitions[:]
+    flat = td.reshape(-1)
+    assert torch.equal(stored.get(ACTING_KEY), ~flat.get(("defenders", "done")))
+    assert (~stored.get(ACTING_KEY)).any()
+    # a done defender's reward is zero: the rows the mask removes carry nothing
+    r = stored.get(("next", "defenders", "reward"))
+    assert (r[~stored.get(ACTING_KEY)] == 0).all()

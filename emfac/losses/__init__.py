@@ -17,6 +17,7 @@ from torchrl.objectives.utils import distance_loss
 
 from emfac.modules.critic_inputs import CriticInputBuilder
 from emfac.modules.critics import STATE_ACTION_VALUE
+from emfac.replay import ACTING_KEY
 
 GROUP_KEYS = {
     "action": ("defenders", "action"),
@@ -75,11 +76,17 @@ def action_penalty(loss, td, coef: float) -> torch.Tensor:
     return coef * out.get(actor.out_keys[0]).pow(2).mean()
 
 
-def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg) -> OffPolicyLoss:
+def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg,
+              per_agent: bool = True) -> OffPolicyLoss:
     """Give a TorchRL loss the group's keys and a TD(0) estimator, and wrap it for the trainer:
     ``value_loss`` / ``actor_loss`` are the loss's own methods (returning ``(loss, info)``);
-    ``algo.action_penalty`` > 0 adds :func:`action_penalty` to the actor loss."""
+    ``algo.action_penalty`` > 0 adds :func:`action_penalty` to the actor loss.
+
+    ``algo.mask_done_agents``: the agent-rows of defenders that were done when they acted
+    enter neither loss (TorchRL's ``loss_mask_key`` on the replay's ``ACTING_KEY``; HARL masks
+    them too). A team loss (``per_agent=False``) has one row per transition and no mask."""
     loss.set_keys(**keys)
+    loss.loss_mask_key = ACTING_KEY if (per_agent and cfg.algo.mask_done_agents) else None
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
     coef = float(cfg.algo.action_penalty)
 
