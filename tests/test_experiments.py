@@ -240,3 +240,35 @@ def test_a_run_that_is_not_the_job_is_refused_with_the_reason(tmp_path, extra, s
         run_experiment("main_results", ["budget=smoke", "workers=1", "algos=[itd3]",
                                         f"out={tmp_path}", f"add_runs=[{summary['run_dir']}]"])
     assert not list((tmp_path / "jobs").glob("*.json"))
+
+
+def test_levers_reuse_main_results_base_job_and_train_each_lever(tmp_path):
+    """The ``base`` lever is main_results' job; each lever (and ``+`` of two) is one job per
+    seed whose run has the lever's overrides; the summary splits success by control variant."""
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "seeds=[0]", "algos=[itd3]"]
+    run_experiment("main_results", [*common, "scales=[2]", f"out={tmp_path / 'main'}"])
+    out = run_experiment("levers", [*common, "scale=2",
+                                    "levers=[base,turn_rate,turn_rate+mask_done]",
+                                    f"out={tmp_path / 'levers'}"])
+    runs = sorted((store / "runs").rglob("config.yaml"))
+    assert len(runs) == 3  # base came from main_results
+    rows = {r["setting"]: r for r in _rows(out / "levers.csv")}
+    assert set(rows) == {"base", "turn_rate", "turn_rate+mask_done"}
+    assert "success_acceleration_mean" in rows["base"]
+    import yaml
+    cfgs = [yaml.safe_load(p.read_text()) for p in runs]
+    assert sorted((c["env"]["kwargs"].get("obs_turn_rate", False), c["algo"]["mask_done_agents"])
+                  for c in cfgs) == [(False, False), (True, False), (True, True)]
+    with pytest.raises(ExperimentError, match="unknown lever"):
+        run_experiment("levers", [*common, "scale=2", "levers=[bogus]",
+                                  f"out={tmp_path / 'bad'}"])
+
+
+def test_observation_split_puts_the_planners_above_the_rule_based_defence(tmp_path):
+    out = run_experiment("observation_split", ["budget=smoke", "workers=1", "scales=[3]",
+                                               f"jobs={tmp_path / 'store'}", f"out={tmp_path}"])
+    rows = _rows(out / "observation_split.csv")
+    by = {(r["policy"], r["observation"]): float(r["success_rate"]) for r in rows}
+    assert len(by) == 8
+    assert by[("planner (privileged)", "paper")] >= by[("rule_based", "paper")]

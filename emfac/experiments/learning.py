@@ -380,6 +380,9 @@ _CONTROL_COLS = [f"success_{c}_mean" for c in
 
 
 def _lever_overrides(name: str, budget: str) -> tuple[str, ...]:
+    """The overrides of a lever, or of levers joined by ``+`` (``turn_rate+length_x4``)."""
+    if "+" in name:
+        return tuple(o for part in name.split("+") for o in _lever_overrides(part, budget))
     if name in _LENGTHS:
         return (f"trainer.total_frames={_LENGTHS[name] * BUDGETS[budget]['frames']}",)
     if name not in LEVERS:
@@ -401,6 +404,8 @@ def levers(cfg, out: Path) -> None:
     jobs = [job(a, scale, seed, cfg.budget, extra=_lever_overrides(lv, cfg.budget), tag=lv)
             for a in available(list(cfg.algos)) for lv in cfg.levers for seed in seeds]
     results, missing = _run(cfg, jobs, out)
+    tags = {j.key: j.tags for j in jobs}  # a stored base job carries main_results' tags
+    results = [{**r, "tags": tags[r["key"]]} for r in results]
     rows = [{**r["tags"], **{k: r.get(k) for k in ("success_rate", "collision_rate",
                                                    "test_reward", "wall_time_s", "frames",
                                                    "updates")},
