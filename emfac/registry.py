@@ -92,6 +92,7 @@ LOSSES = Registry("loss", {
     "td3": "emfac.losses:td3_loss",
     "td3_stock": "emfac.losses:td3_stock_loss",
     "ddpg": "emfac.losses:ddpg_loss",
+    "imitation": "emfac.losses.imitation:imitation_loss",
     "td3_team": "emfac.updates:td3_team_loss",
     "ddpg_team": "emfac.updates:ddpg_team_loss",
 })

@@ -42,9 +42,11 @@ ACTING_KEY = ("defenders", "acting")
 
 class ObsOnceReplay:
     def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
-                 n_agents: int, margin: float = 0.05, store_acting: bool = False):
+                 n_agents: int, margin: float = 0.05, store_acting: bool = False,
+                 extra_keys: tuple = ()):
         self.capacity = int(capacity)
         self.store_acting = store_acting  # keep ACTING_KEY (the losses' done-agent mask)
+        self.extra_keys = tuple(extra_keys)  # more root keys to keep (a teacher's action)
         self.batch_size = int(batch_size)
         self.n_agents = n_agents
         self.obs_capacity = math.ceil(capacity * (1 + 1 / steps_per_batch + margin))
@@ -92,7 +94,8 @@ class ObsOnceReplay:
         g_cur = self._write_obs(cur)
         g_next = g_cur + 1
         g_next[need] = self._write_obs(nxt[need])
-        tr = batch.select(*ROOT_KEYS, *[("next", *k) for k in NEXT_KEYS]).reshape(E * T)
+        tr = batch.select(*ROOT_KEYS, *self.extra_keys,
+                          *[("next", *k) for k in NEXT_KEYS]).reshape(E * T)
         if self.store_acting:
             done = batch.get(("defenders", "done"))
             tr.set(ACTING_KEY, ~done.reshape(E * T, *done.shape[2:]))

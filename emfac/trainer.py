@@ -179,21 +179,25 @@ class Trainer:
         self.qvalue = make_qvalue(info, cfg)
         self.loss = LOSSES.get_or_raise(cfg.algo.loss)(
             self.actor, self.qvalue, info["action_spec"], cfg)
-        self.target_updater = SoftUpdate(self.loss.module, tau=float(cfg.trainer.tau))
+        critic = self.loss.value_loss is not None  # an imitation loss has no critic
+        self.target_updater = (SoftUpdate(self.loss.module, tau=float(cfg.trainer.tau))
+                               if critic else None)
         self.actor_opt = make_optimizer(self.loss.actor_params, cfg.trainer.actor_lr)
-        self.critic_opt = make_optimizer(self.loss.critic_params, cfg.trainer.critic_lr)
+        self.critic_opt = (make_optimizer(self.loss.critic_params, cfg.trainer.critic_lr)
+                           if critic else None)
         self.actor_update = ACTOR_UPDATES.get_or_raise(cfg.algo.actor_update)(self)
         steps_per_batch = cfg.trainer.frames_per_batch // cfg.env.num_envs
         self.buffer = ObsOnceReplay(
             cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"],
-            store_acting=bool(cfg.algo.mask_done_agents))
+            store_acting=bool(cfg.algo.mask_done_agents), extra_keys=self.loss.replay_keys)
         self.aux_losses = [AUX_LOSSES.get_or_raise(n)(self) for n in cfg.algo.aux_losses]
         sigma = float(cfg.algo.exploration_noise)
         self.noise = AdditiveGaussianModule(
             spec=info["action_spec"], sigma_init=sigma, sigma_end=sigma,
             annealing_num_steps=1, action_key=("defenders", "action"),
         )
-        self.explore = TensorDictSequential(self.actor, self.noise)
+        labeler = [self.loss.labeler] if self.loss.labeler is not None else []
+        self.explore = TensorDictSequential(*labeler, self.actor, self.noise)
 
     def clip(self, params):
         if self.cfg.trainer.max_grad_norm:
@@ -203,6 +207,9 @@ class Trainer:
     def update(self, td=None) -> dict:
         if td is None:
             td = self.buffer.sample()
+        if self.critic_opt is None:  # no critic: the actor's loss is the whole update
+            self.updates += 1
+            return {"loss_actor": self.actor_update(td)}
         lc = self.loss.value_loss(td)
         self.critic_opt.zero_grad(set_to_none=True)
         lc.backward()
@@ -233,7 +240,7 @@ class Trainer:
             sd.update(
                 loss=self.loss.module.state_dict(),
                 actor_opt=self.actor_opt.state_dict(),
-                critic_opt=self.critic_opt.state_dict(),
+                critic_opt=self.critic_opt.state_dict() if self.critic_opt is not None else {},
                 noise=self.noise.state_dict(),
                 aux_losses=[a.state_dict() for a in self.aux_losses],
             )
@@ -276,7 +283,8 @@ class Trainer:
             ) from e
         if self.learn:
             self.actor_opt.load_state_dict(sd["actor_opt"])
-            self.critic_opt.load_state_dict(sd["critic_opt"])
+            if self.critic_opt is not None:
+                self.critic_opt.load_state_dict(sd["critic_opt"])
             self.noise.load_state_dict(sd["noise"])
             for aux, state in zip(self.aux_losses, sd.get("aux_losses", [])):
                 aux.load_state_dict(state)
@@ -515,7 +523,8 @@ class _Window:
                 self.outcomes[k].append(nxt[k][done].flatten())
 
     def losses(self, out):
-        self.lc.append(out["loss_critic"])
+        if "loss_critic" in out:  # not for a learner without a critic
+            self.lc.append(out["loss_critic"])
         if "loss_actor" in out:
             self.la.append(out["loss_actor"])
         for k, v in out.items():

@@ -47,6 +47,7 @@ algo:
   loss_function: l2
   dodge: true          # rule_based only
   planner_memory: true # planner_obs only: false makes it a memoryless law, as an MLP actor is
+  teacher: planner     # dagger only: the emfac.registry.ACTORS entry that labels the states
   emfac:               # EMFAC and its ablations (docs/emfac.md)
     high_action_dim: 4             # the paper: 4
     attention_rate: 0.3            # k, the paper: 0.3; count = floor(k (n-1)), see min_keep

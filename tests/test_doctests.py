@@ -4,7 +4,8 @@ import importlib
 
 import pytest
 
-MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate"]
+MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
+           "emfac.losses.imitation"]
 
 
 @pytest.mark.parametrize("name", MODULES)

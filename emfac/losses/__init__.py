@@ -31,11 +31,15 @@ GROUP_KEYS = {
 @dataclass
 class OffPolicyLoss:
     module: torch.nn.Module  # the TorchRL LossModule (holds params and target params)
-    value_loss: Callable  # td -> scalar critic loss
+    value_loss: Callable | None  # td -> scalar critic loss; None: no critic (imitation)
     actor_loss: Callable  # td -> scalar actor loss
     actor_params: list
     critic_params: list
     policy_delay: int  # actor and target update every `policy_delay` critic updates
+    # run on every collected step before the actor acts (writes what the loss reads later,
+    # such as a teacher's action), and the root keys it writes, which the replay then keeps
+    labeler: TensorDictModuleBase | None = None
+    replay_keys: tuple = ()
 
 
 class ActorWithContext(TensorDictModuleBase):
