@@ -1,11 +1,11 @@
 """DAgger (recipe dagger_<n>v<n>): the teacher's labels and the student's regression."""
 import torch
+from perimeter_defense.planner import InterceptPlanner
 from test_trainer_common import TINY, game  # noqa: F401
 
 from emfac.losses.imitation import TEACHER_KEY
 from emfac.recipes import compose
 from emfac.trainer import Trainer
-from perimeter_defense.planner import InterceptPlanner
 
 
 def test_the_teacher_labels_each_collected_step_with_its_own_action():
