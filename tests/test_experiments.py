@@ -205,7 +205,9 @@ def test_a_run_trained_by_hand_enters_the_store_as_its_job(tmp_path):
     run_experiment("main_results", [*common, f"add_runs=[{summary['run_dir']}]"])
     stored = json.loads((store / f"{j.key}.json").read_text())
     assert stored["success_rate"] == summary["success_rate"]
-    assert stored["run_dir"] == summary["run_dir"]
+    from pathlib import Path
+    assert not Path(stored["run_dir"]).is_absolute()  # relative to the store
+    assert (store / stored["run_dir"]).resolve() == Path(summary["run_dir"]).resolve()
     assert len(stored["curve"]) >= 1
     assert not (store / "runs").exists()  # nothing was trained again
 
@@ -272,3 +274,44 @@ def test_observation_split_puts_the_planners_above_the_rule_based_defence(tmp_pa
     by = {(r["policy"], r["observation"]): float(r["success_rate"]) for r in rows}
     assert len(by) == 8
     assert by[("planner (privileged)", "paper")] >= by[("rule_based", "paper")]
+
+
+def test_the_store_knows_what_each_result_is(tmp_path):
+    """A result records its resolved configuration, code and library versions; two spellings
+    of one configuration are one job; a result edited by hand is stale (never drawn, listed
+    with the differing key, trained again); a result stored without its configuration is
+    legacy, drawn only with legacy=true and labelled."""
+    from emfac.experiments.learning import job
+    from emfac.experiments.runner import lookup, make_job
+
+    store = tmp_path / "store"
+    common = ["budget=smoke", "workers=1", f"jobs={store}", "algos=[itd3]", "scales=[2]",
+              "seeds=[0]"]
+    run_experiment("main_results", [*common, f"out={tmp_path / 'a'}"])
+    j = job("itd3", 2, 0, "smoke")
+    path = store / f"{j.key}.json"
+    stored = json.loads(path.read_text())
+    assert stored["config"]["algo.name"] == "itd3" and stored["config"]["seed"] == 0
+    assert {"commit", "dirty", "torch", "torchrl", "tensordict", "cpu", "threads"} <= set(
+        stored["provenance"])
+    # another spelling of the same configuration (the default tau written out) is the job
+    same = make_job(j.recipe, 0, (*j.overrides, "trainer.tau=0.05"))
+    assert same.key == j.key and lookup(same, store)[0] == "fresh"
+    # edited by hand: stale, not drawn, named
+    stored["config"]["trainer.gamma"] = 0.5
+    path.write_text(json.dumps(stored))
+    out = run_experiment("main_results", [*common, "train=false", f"out={tmp_path / 'b'}"])
+    summary = (out / "summary.md").read_text()
+    assert "stale" in summary and "trainer.gamma" in summary
+    assert _rows(out / "final.csv") == []
+    # legacy: the same result without its configuration, under the old key
+    del stored["config"]
+    path.unlink()
+    (store / f"{j.legacy_key}.json").write_text(json.dumps({**stored, "run_dir": "gone"}))
+    assert lookup(j, store)[0] == "legacy"
+    out = run_experiment("main_results", [*common, "train=false", f"out={tmp_path / 'c'}"])
+    assert _rows(out / "final.csv") == []
+    out = run_experiment("main_results", [*common, "train=false", "legacy=true",
+                                          f"out={tmp_path / 'd'}"])
+    [row] = _rows(out / "final.csv")
+    assert row["setting"] == "(legacy)"

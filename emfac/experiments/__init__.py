@@ -15,12 +15,18 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
 - ``add_runs``: folders of finished ``emfac train`` runs to store as the results of the jobs
   whose configuration they have (one torch thread, the same keys on everything trained), so
   a run trained by hand is not trained again (``emfac.experiments.runner.add_runs``);
+- ``legacy``: ``true`` draws the store's legacy results (stored before results recorded their
+  configuration), labelled ``(legacy)``, instead of training their jobs again;
 - the experiment's own keys (see each experiment's ``DEFAULTS``).
 
-Training runs are jobs cached in the job store by recipe and overrides: an interrupted
-experiment resumes, and a run two experiments need is trained once. The store keeps one small
-``<key>.json`` per finished run (its summary and metrics rows, what the figures read) and
-the run folders under ``runs/``; ``emfac clean`` removes the run folders.
+Training runs are jobs cached in the job store by their resolved configuration (two spellings
+of one configuration are one job): an interrupted experiment resumes, and a run two
+experiments need is trained once. The store keeps one small ``<key>.json`` per finished run
+(its summary, metrics rows, resolved configuration, code version, library versions and
+machine) and the run folders under ``runs/``; ``emfac clean`` removes the run folders. A
+stored result whose configuration is not what its job resolves to now (a default changed, or
+the file was edited) is *stale*: never drawn, listed by ``train=false`` with the keys that
+differ, trained again.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from emfac.registry import Registry
 EXPERIMENTS = Registry("experiment")
 BUDGETS = ("smoke", "local", "paper")
 COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "jobs": None,
-          "seed": 0, "train": True, "add_runs": None}
+          "seed": 0, "train": True, "add_runs": None, "legacy": False}
 
 
 class ExperimentError(ValueError):

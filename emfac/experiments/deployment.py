@@ -133,8 +133,8 @@ def deployment(cfg, out: Path) -> None:
     for res in results:
         j = by_key[res["key"]]
         run_dir = Path(res["run_dir"])
-        if not run_dir.is_absolute() and not run_dir.exists():
-            run_dir = Path(cfg.jobs) / "runs" / run_dir
+        if not run_dir.is_absolute():  # stored relative to the job store
+            run_dir = Path(cfg.jobs) / run_dir
         folder = out / "policies" / j.key
         spec = export_run(run_dir, "onnx", folder, check=2000)
         policy = ExportedPolicy(folder, "onnx")

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
-from .runner import Job, add_runs, config_difference, run_jobs
+from .runner import Job, add_runs, config_difference, lookup, make_job, run_jobs
 
 # the paper's Section V-B algorithms, and EMFAC w/o EMF so that one grid holds every baseline
 PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
@@ -51,12 +51,16 @@ def available(algos):
 
 
 def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
+    """The job of one grid point, keyed by its resolved configuration; its legacy key is the
+    hash of the override spelling that results stored before configurations were recorded
+    were kept under."""
     b = BUDGETS[budget]
     overrides = (*b["overrides"], f"trainer.total_frames={b['frames']}", f"seed={seed}", *extra)
     digest = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8]
-    return Job(key=f"{algo}_{scale}v{scale}-s{seed}-{digest}", recipe=f"{algo}_{scale}v{scale}",
-               overrides=overrides,
-               tags={"algo": algo, "scale": scale, "seed": seed, "setting": tag or ""})
+    recipe = f"{algo}_{scale}v{scale}"
+    return make_job(recipe, seed, overrides,
+                    tags={"algo": algo, "scale": scale, "seed": seed, "setting": tag or ""},
+                    legacy_key=f"{recipe}-s{seed}-{digest}")
 
 
 def _run(cfg, jobs, out):
@@ -70,14 +74,27 @@ def _run(cfg, jobs, out):
         for key in added:
             print(f"added to {cfg.jobs}: {key}")
     results = run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers,
-                       train=cfg.train)
+                       train=cfg.train, legacy=bool(cfg.legacy))
     have = {r["key"] for r in results}
-    return results, [j.key for j in jobs if j.key not in have]
+    missing = []
+    for j in jobs:
+        if j.key not in have:
+            status, _, reason = lookup(j, Path(cfg.jobs))
+            missing.append(j.key if status == "missing" else f"{j.key} ({status}: {reason})")
+    return results, missing
 
 
 def _final_rows(results):
     keys = ("success_rate", "collision_rate", "test_reward", "wall_time_s", "frames")
-    return [{**r["tags"], **{k: r.get(k) for k in keys}} for r in results]
+    return [{**_labelled(r), **{k: r.get(k) for k in keys}} for r in results]
+
+
+def _labelled(result) -> dict:
+    """A result's tags, its setting marked ``(legacy)`` when it is a legacy result."""
+    tags = dict(result["tags"])
+    if result.get("legacy"):
+        tags["setting"] = (tags.get("setting", "") + " (legacy)").strip()
+    return tags
 
 
 def _aggregate(rows, by=("algo", "scale", "setting")):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextvars
 import csv
+import functools
 import json
 import os
 import shutil
@@ -37,12 +38,54 @@ class RunsInterrupted(Exception):
 
 @dataclass(frozen=True)
 class Job:
-    """One training run: ``emfac train <recipe> <overrides...>``."""
+    """One training run: ``emfac train <recipe> <overrides...>``.
+
+    ``key`` names its result in the store; :func:`make_job` makes it from the resolved
+    configuration, so two spellings of one configuration are one job. ``legacy_key`` is where
+    a result stored before results recorded their configuration would be (the old key, a
+    hash of the override spelling); such a result is *legacy*: drawn only with
+    ``legacy=true``, and labelled.
+    """
 
     key: str
     recipe: str
     overrides: tuple[str, ...] = ()
     tags: dict = field(default_factory=dict, hash=False, compare=False)
+    legacy_key: str | None = field(default=None, compare=False)
+
+
+def training_config(recipe: str, overrides=()) -> dict:
+    """The resolved configuration of ``emfac train recipe overrides...`` (a copy; see
+    :func:`_training_config`)."""
+    return dict(_training_config(recipe, tuple(overrides)))
+
+
+@functools.lru_cache(maxsize=4096)
+def _training_config(recipe: str, overrides: tuple) -> dict:
+    """The resolved configuration of ``emfac train recipe overrides...``, flattened to dotted
+    keys, without the keys that change only where a run lives and what it prints."""
+    from omegaconf import OmegaConf
+
+    from emfac.recipes import compose
+
+    flat = _flat(OmegaConf.to_container(compose(recipe, list(overrides)), resolve=True))
+    return {k: v for k, v in flat.items() if not k.startswith(_PLACE_KEYS)}
+
+
+def config_digest(config: dict) -> str:
+    """8 hex digits of the canonical JSON of a :func:`training_config`."""
+    import hashlib
+
+    text = json.dumps(config, sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:8]
+
+
+def make_job(recipe: str, seed: int, overrides=(), tags=None, legacy_key=None) -> Job:
+    """The job of ``recipe`` under ``overrides``, keyed ``<recipe>-s<seed>-c<digest>`` by its
+    resolved training configuration."""
+    digest = config_digest(training_config(recipe, overrides))
+    return Job(key=f"{recipe}-s{seed}-c{digest}", recipe=recipe, overrides=tuple(overrides),
+               tags=dict(tags or {}), legacy_key=legacy_key)
 
 
 def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
@@ -59,19 +102,66 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     torch.set_num_threads(1)
     overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
                  "checkpoint.save_buffer=false"]
-    trainer = start_run(compose(job.recipe, overrides))
+    cfg = compose(job.recipe, overrides)
+    trainer = start_run(cfg)
     if in_process:
         with stop_on_signals(trainer):
             summary = trainer.train()
     else:
         summary = trainer.train()
-    return _result(summary, job)
+    from omegaconf import OmegaConf
+
+    config = {k: v for k, v in _flat(OmegaConf.to_container(cfg, resolve=True)).items()
+              if not k.startswith(_PLACE_KEYS)}
+    return _result(summary, job, config, provenance(), Path(runs_root).parent)
 
 
-def _result(summary: dict, job: Job) -> dict:
-    with open(Path(summary["run_dir"]) / "metrics.csv", newline="") as f:
+def _result(summary: dict, job: Job, config: dict, prov: dict, store_dir: Path) -> dict:
+    """The stored result: the summary, the metrics rows, the resolved training configuration,
+    where and with what it was trained, and its run folder relative to the store."""
+    run_dir = Path(summary["run_dir"])
+    with open(run_dir / "metrics.csv", newline="") as f:
         rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
-    return {**summary, "key": job.key, "tags": job.tags, "curve": rows}
+    rel = os.path.relpath(run_dir.resolve(), Path(store_dir).resolve())
+    return {**summary, "run_dir": rel, "key": job.key, "tags": job.tags,
+            "overrides": list(job.overrides), "config": config, "provenance": prov,
+            "curve": rows}
+
+
+def provenance() -> dict:
+    """The code version, the library versions and the machine of a run (this process)."""
+    import platform
+    import subprocess
+
+    import tensordict
+    import torch
+    import torchrl
+
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=False,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "commit": git("rev-parse", "HEAD") or None,
+        "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+        "torch": torch.__version__, "torchrl": torchrl.__version__,
+        "tensordict": tensordict.__version__, "python": platform.python_version(),
+        "cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(),
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
 
 
 # where a run lives and what it prints: no effect on what it trains. (A job runs on one torch
@@ -145,9 +235,90 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
         target = store_dir / f"{job.key}.json"
         if not target.exists():
             summary["run_dir"] = str(run_dir.resolve())
-            atomic_write(target, json.dumps(_result(summary, job)) + "\n")
+            config = {k: v for k, v in _flat(run_cfg).items() if not k.startswith(_PLACE_KEYS)}
+            prov = {**provenance(), "added_from": "add_runs (trained by hand; the code "
+                    "version is the one that stored it)"}
+            atomic_write(target, json.dumps(_result(summary, job, config, prov, store_dir))
+                         + "\n")
             added.append(job.key)
     return added
+
+
+def _differences(want: dict, have: dict) -> dict:
+    keys = sorted(set(want) | set(have))
+    return {k: (want.get(k, "<absent>"), have.get(k, "<absent>")) for k in keys
+            if want.get(k, "<absent>") != have.get(k, "<absent>")}
+
+
+def _describe(diff: dict, most: int = 4) -> str:
+    parts = [f"{k}: job {a!r}, stored {b!r}" for k, (a, b) in list(diff.items())[:most]]
+    more = f" and {len(diff) - most} more" if len(diff) > most else ""
+    return "; ".join(parts) + more
+
+
+def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
+    """What the store holds for ``job``: ``(status, result, reason)``.
+
+    - ``fresh``: a result whose recorded configuration is the job's;
+    - ``stale``: a result under the job's key whose configuration differs (edited by hand),
+      or, when the job has none, a result of the same recipe and seed trained with another
+      configuration (a default changed since); the reason names the differing keys;
+    - ``legacy``: a result stored before results recorded their configuration, under the
+      job's ``legacy_key``. One whose run folder still holds its ``config.yaml`` and matches
+      the job is upgraded to a fresh result in place (recorded as adopted);
+    - ``missing``: nothing.
+    """
+    store_dir = Path(store_dir)
+    want = training_config(job.recipe, job.overrides)
+    path = store_dir / f"{job.key}.json"
+    if path.exists():
+        result = json.loads(path.read_text())
+        have = result.get("config")
+        if have is None:
+            return "legacy", result, "stored without its configuration"
+        diff = _differences(want, have)
+        return ("fresh", result, "") if not diff else ("stale", result, _describe(diff))
+    if job.legacy_key and (store_dir / f"{job.legacy_key}.json").exists():
+        result = json.loads((store_dir / f"{job.legacy_key}.json").read_text())
+        upgraded = _adopt(result, job, store_dir, want)
+        if upgraded is not None:
+            return "fresh", upgraded, ""
+        return "legacy", result, "stored before results recorded their configuration"
+    # the same job (recipe and overrides) stored under another key: trained before a
+    # default changed
+    prefix = job.key.rsplit("-c", 1)[0]
+    for other in sorted(store_dir.glob(f"{prefix}-c*.json")):
+        stored = json.loads(other.read_text())
+        if (stored.get("config") is not None and stored.get("recipe") == job.recipe
+                and tuple(stored.get("overrides", ())) == tuple(job.overrides)):
+            return "stale", None, f"{other.stem}: {_describe(_differences(want, stored['config']))}"
+    return "missing", None, ""
+
+
+def _adopt(result: dict, job: Job, store_dir: Path, want: dict) -> dict | None:
+    """A legacy result whose run folder's ``config.yaml`` is the job's configuration, stored
+    as a fresh result under the job's key (the legacy file goes); None where it cannot be."""
+    import yaml
+
+    from emfac.trainer import atomic_write
+
+    run_dir = Path(result.get("run_dir", ""))
+    if not run_dir.is_absolute():
+        run_dir = store_dir / run_dir
+    if not (run_dir / "config.yaml").exists():
+        return None
+    run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    have = {k: v for k, v in _flat(run_cfg).items() if not k.startswith(_PLACE_KEYS)}
+    if _differences(want, have):
+        return None
+    prov = {"adopted": "a legacy result; its configuration is its run folder's config.yaml, "
+                       "its code version unrecorded"}
+    rel = os.path.relpath(run_dir.resolve(), store_dir.resolve())
+    upgraded = {**result, "run_dir": rel, "key": job.key, "overrides": list(job.overrides),
+                "config": have, "provenance": prov}
+    atomic_write(store_dir / f"{job.key}.json", json.dumps(upgraded) + "\n")
+    (store_dir / f"{job.legacy_key}.json").unlink()
+    return upgraded
 
 
 def _num(v):
@@ -171,11 +342,14 @@ def _ignore_sigint() -> None:
 
 def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
              workers: int | None = None, progress: bool = True,
-             desc: str | None = None, train: bool = True) -> list[dict]:
+             desc: str | None = None, train: bool = True, legacy: bool = False) -> list[dict]:
     """Run what is not finished yet; return every job's result, in the order of ``jobs``.
 
-    ``train=False`` runs nothing and returns the stored results only (still in the order of
-    ``jobs``): a report of the part of a grid trained so far.
+    A job is finished when the store holds a fresh result for it (:func:`lookup`); a stale
+    one is never drawn and is trained again. ``legacy=True`` draws legacy results (marked
+    ``"legacy": true``) instead of training their jobs. ``train=False`` runs nothing and
+    returns the results it may draw (still in the order of ``jobs``): a report of the part of
+    a grid trained so far.
 
     On SIGINT/SIGTERM the workers are stopped and ``RunsInterrupted`` says how many results
     the store holds.
@@ -187,10 +361,19 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
     store_dir = Path(store_dir)
     store_dir.mkdir(parents=True, exist_ok=True)
     runs_root = str(store_dir / "runs")
+    found = {j.key: lookup(j, store_dir) for j in jobs}
+
+    def drawn(key):
+        status, result, _ = found[key]
+        if status == "fresh":
+            return result
+        if status == "legacy" and legacy:
+            return {**result, "key": key, "legacy": True}
+        return None
+
     if not train:
-        return [json.loads((store_dir / f"{j.key}.json").read_text()) for j in jobs
-                if (store_dir / f"{j.key}.json").exists()]
-    todo = list({j.key: j for j in jobs if not (store_dir / f"{j.key}.json").exists()}.values())
+        return [r for r in (drawn(j.key) for j in jobs) if r is not None]
+    todo = list({j.key: j for j in jobs if drawn(j.key) is None}.values())
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run",
                desc=desc or experiment_name.get() or "runs", disable=not progress)
 
@@ -199,7 +382,7 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
         bar.update(1)
 
     def interrupted():
-        have = sum((store_dir / f"{j.key}.json").exists() for j in jobs)
+        have = sum((store_dir / f"{j.key}.json").exists() for j in jobs)  # trained or drawn
         return RunsInterrupted(f"{have} of {len(jobs)} training runs are finished and kept "
                                f"in {store_dir}")
 
@@ -222,7 +405,8 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
         raise interrupted() from None
     finally:
         bar.close()
-    return [json.loads((store_dir / f"{j.key}.json").read_text()) for j in jobs]
+    return [drawn(j.key) or json.loads((store_dir / f"{j.key}.json").read_text())
+            for j in jobs]
 
 
 class _sigterm_as_interrupt:
