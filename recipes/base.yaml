@@ -17,6 +17,8 @@ env:
                        # envs/<env>.yaml replaces them with its own (the task's arguments)
     action_repeat: 4   # each action held for 4 steps of dt (decisions at 5 Hz); paper: 1
                        # (docs/learning.md: the velocity types learn only with it)
+    obs_turn_rate: true  # the own turn rate (a gyro's reading) in the observation; paper:
+                         # false (docs/references.md: without it the acceleration types are lost)
 
 algo:
   name: ???

@@ -315,3 +315,25 @@ def test_the_store_knows_what_each_result_is(tmp_path):
                                           f"out={tmp_path / 'd'}"])
     [row] = _rows(out / "final.csv")
     assert row["setting"] == "(legacy)"
+
+
+def test_a_legacy_result_whose_run_folder_shows_its_configuration_is_adopted(tmp_path):
+    from emfac.experiments.learning import job
+    from emfac.experiments.runner import lookup
+
+    store = tmp_path / "store"
+    run_experiment("main_results", ["budget=smoke", "workers=1", f"jobs={store}",
+                                    "algos=[itd3]", "scales=[2]", "seeds=[0]", f"out={tmp_path}"])
+    j = job("itd3", 2, 0, "smoke")
+    stored = json.loads((store / f"{j.key}.json").read_text())
+    for k in ("config", "provenance", "overrides"):
+        del stored[k]
+    (store / f"{j.key}.json").unlink()
+    (store / "itd3_2v2-s0-0123abcd.json").write_text(json.dumps(stored))  # any spelling
+    status, result, _ = lookup(j, store)
+    assert status == "fresh" and result["config"]["algo.name"] == "itd3"
+    assert "adopted" in result["provenance"]
+    assert (store / f"{j.key}.json").exists() and not (store / "itd3_2v2-s0-0123abcd.json").exists()
+    # a run folder of another configuration is not adopted
+    other = job("itd3", 2, 0, "smoke", extra=("trainer.gamma=0.9",))
+    assert lookup(other, store)[0] == "missing"

@@ -382,7 +382,8 @@ def ablation(cfg, out: Path) -> None:
 # equal budget of updates (docs/learning.md, "Levers"). A lever is data: its overrides.
 LEVERS = {
     "base": (),
-    "turn_rate": ("env.kwargs.obs_turn_rate=true",),
+    "paper_obs": ("env.kwargs.obs_turn_rate=false",),  # the paper's observation
+    "turn_rate": ("env.kwargs.obs_turn_rate=true",),   # the default: base, spelt out
     "target_features": ("env.kwargs.obs_extra_target_features=true",),
     "turn_rate_target": ("env.kwargs.obs_turn_rate=true",
                          "env.kwargs.obs_extra_target_features=true"),
@@ -457,7 +458,7 @@ def levers(cfg, out: Path) -> None:
 
 # What the observation hides: the reference planners on what each observation carries
 OBSERVATIONS = {
-    "paper": (),
+    "paper": ("env.kwargs.obs_turn_rate=false",),
     "turn_rate": ("env.kwargs.obs_turn_rate=true",),
     "turn_rate_target": ("env.kwargs.obs_turn_rate=true",
                          "env.kwargs.obs_extra_target_features=true"),

@@ -69,7 +69,22 @@ def _training_config(recipe: str, overrides: tuple) -> dict:
     from emfac.recipes import compose
 
     flat = _flat(OmegaConf.to_container(compose(recipe, list(overrides)), resolve=True))
-    return {k: v for k, v in flat.items() if not k.startswith(_PLACE_KEYS)}
+    return _trained(flat)
+
+
+def _trained(flat: dict) -> dict:
+    """The keys of a flattened run configuration that change what is trained, with the
+    perimeter game's ``env.kwargs`` completed by the game's own defaults (a field left out is
+    the game's default: the same game either way)."""
+    out = {k: v for k, v in flat.items() if not k.startswith(_PLACE_KEYS)}
+    if out.get("env.name") == "perimeter_defense":
+        import dataclasses
+
+        from perimeter_defense import GameConfig
+
+        for f in dataclasses.fields(GameConfig):
+            out.setdefault(f"env.kwargs.{f.name}", json.loads(json.dumps(f.default)))
+    return out
 
 
 def config_digest(config: dict) -> str:
@@ -111,8 +126,7 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
         summary = trainer.train()
     from omegaconf import OmegaConf
 
-    config = {k: v for k, v in _flat(OmegaConf.to_container(cfg, resolve=True)).items()
-              if not k.startswith(_PLACE_KEYS)}
+    config = _trained(_flat(OmegaConf.to_container(cfg, resolve=True)))
     return _result(summary, job, config, provenance(), Path(runs_root).parent)
 
 
@@ -235,7 +249,7 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
         target = store_dir / f"{job.key}.json"
         if not target.exists():
             summary["run_dir"] = str(run_dir.resolve())
-            config = {k: v for k, v in _flat(run_cfg).items() if not k.startswith(_PLACE_KEYS)}
+            config = _trained(_flat(run_cfg))
             prov = {**provenance(), "added_from": "add_runs (trained by hand; the code "
                     "version is the one that stored it)"}
             atomic_write(target, json.dumps(_result(summary, job, config, prov, store_dir))
@@ -264,8 +278,9 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
       or, when the job has none, a result of the same recipe and seed trained with another
       configuration (a default changed since); the reason names the differing keys;
     - ``legacy``: a result stored before results recorded their configuration, under the
-      job's ``legacy_key``. One whose run folder still holds its ``config.yaml`` and matches
-      the job is upgraded to a fresh result in place (recorded as adopted);
+      job's ``legacy_key``. A legacy result of the recipe and seed whose run folder still
+      holds a ``config.yaml`` with the job's configuration is upgraded to a fresh result
+      (recorded as adopted);
     - ``missing``: nothing.
     """
     store_dir = Path(store_dir)
@@ -278,15 +293,20 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
             return "legacy", result, "stored without its configuration"
         diff = _differences(want, have)
         return ("fresh", result, "") if not diff else ("stale", result, _describe(diff))
-    if job.legacy_key and (store_dir / f"{job.legacy_key}.json").exists():
-        result = json.loads((store_dir / f"{job.legacy_key}.json").read_text())
-        upgraded = _adopt(result, job, store_dir, want)
+    prefix = job.key.rsplit("-c", 1)[0]
+    # a legacy result (no configuration recorded) of this recipe and seed whose run folder
+    # shows the job's configuration, however it was spelt, is adopted
+    for other in sorted(store_dir.glob(f"{prefix}-*.json")):
+        if other.stem[len(prefix) + 1:].startswith("c"):
+            continue
+        upgraded = _adopt(json.loads(other.read_text()), job, store_dir, want, other)
         if upgraded is not None:
             return "fresh", upgraded, ""
+    if job.legacy_key and (store_dir / f"{job.legacy_key}.json").exists():
+        result = json.loads((store_dir / f"{job.legacy_key}.json").read_text())
         return "legacy", result, "stored before results recorded their configuration"
     # the same job (recipe and overrides) stored under another key: trained before a
     # default changed
-    prefix = job.key.rsplit("-c", 1)[0]
     for other in sorted(store_dir.glob(f"{prefix}-c*.json")):
         stored = json.loads(other.read_text())
         if (stored.get("config") is not None and stored.get("recipe") == job.recipe
@@ -295,7 +315,7 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
     return "missing", None, ""
 
 
-def _adopt(result: dict, job: Job, store_dir: Path, want: dict) -> dict | None:
+def _adopt(result: dict, job: Job, store_dir: Path, want: dict, source: Path) -> dict | None:
     """A legacy result whose run folder's ``config.yaml`` is the job's configuration, stored
     as a fresh result under the job's key (the legacy file goes); None where it cannot be."""
     import yaml
@@ -308,7 +328,7 @@ def _adopt(result: dict, job: Job, store_dir: Path, want: dict) -> dict | None:
     if not (run_dir / "config.yaml").exists():
         return None
     run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-    have = {k: v for k, v in _flat(run_cfg).items() if not k.startswith(_PLACE_KEYS)}
+    have = _trained(_flat(run_cfg))
     if _differences(want, have):
         return None
     prov = {"adopted": "a legacy result; its configuration is its run folder's config.yaml, "
@@ -317,7 +337,7 @@ def _adopt(result: dict, job: Job, store_dir: Path, want: dict) -> dict | None:
     upgraded = {**result, "run_dir": rel, "key": job.key, "overrides": list(job.overrides),
                 "config": have, "provenance": prov}
     atomic_write(store_dir / f"{job.key}.json", json.dumps(upgraded) + "\n")
-    (store_dir / f"{job.legacy_key}.json").unlink()
+    source.unlink()
     return upgraded
 
 
