@@ -263,7 +263,12 @@ def load_run_config(run_dir: Path, overrides: Sequence[str] = ()) -> DictConfig:
     if not path.exists():
         raise RecipeError(f"{run_dir}: no config.yaml (not a run directory)")
     saved = OmegaConf.load(path)
-    # today's defaults under the saved config: keys added since the run default sanely
+    # today's defaults under the saved config: keys added since the run default sanely,
+    # except the game's arguments: the saved env.kwargs are the whole game the run played
+    # (a field it left out is the game's own default, whatever the recipes say now)
     cfg = compose(str(saved.recipe))
+    if OmegaConf.select(saved, "env.kwargs") is not None:
+        cfg.env.kwargs = {}
+        OmegaConf.set_struct(cfg.env.kwargs, False)
     cfg = _merge(cfg, saved, str(saved.recipe), str(path))
     return apply_overrides(cfg, overrides)

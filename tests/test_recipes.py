@@ -98,3 +98,20 @@ def test_cli_train_and_eval(capsys):
     ev = json.loads(capsys.readouterr().out)
     assert ev["episodes"] == 6 and 0 <= ev["success_rate"] <= 1
     assert json.loads((run / "eval_summary.json").read_text())["episodes"] == 6
+
+
+def test_a_saved_run_plays_the_game_it_was_trained_on(tmp_path):
+    """The saved env.kwargs are the whole game: a field a run left out stays the game's own
+    default when the recipes' default for it changed later (the turn rate, here)."""
+    from omegaconf import OmegaConf
+
+    from emfac.envs import make_env
+    from emfac.recipes import compose, load_run_config
+
+    cfg = compose("itd3_2v2")
+    assert cfg.env.kwargs.obs_turn_rate is True  # the recipes' default
+    del cfg.env.kwargs["obs_turn_rate"]  # a run saved before that default
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    loaded = load_run_config(tmp_path, ["env.kwargs.max_steps=30"])
+    assert "obs_turn_rate" not in loaded.env.kwargs and loaded.env.kwargs.max_steps == 30
+    assert make_env(loaded, 1, seed=0).obs_dim == 3 * 2 + 9  # the paper's observation
