@@ -242,6 +242,8 @@ def _describe_observation(layout: dict, n: int) -> dict:
     if "extra" in layout:
         names += ["breach_dx", "breach_dy", "breach_dz", "attacker_vx", "attacker_vy",
                   "attacker_vz"]
+    if "turn_rate" in layout:  # a gyro's reading, over the type's omega_max
+        names += ["yaw_rate_over_omega_max", "pitch_rate_over_omega_max"]
     return {
         "layout": {k: [s.start, s.stop] for k, s in layout.items()},
         "names": names,

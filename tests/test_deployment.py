@@ -47,7 +47,7 @@ def test_play_feeds_each_defender_its_own_observation():
     m = play(policy, run_cfg, {"dynamics_types": (12,), "wind": False}, episodes=8, seed=0,
              max_steps=250)
     assert {k for k, _ in policy.seen} == {0, 1}
-    assert all(shape == (8, 15) for _, shape in policy.seen)  # (games, own obs_dim)
+    assert all(shape == (8, 17) for _, shape in policy.seen)  # (games, own obs_dim)
     # pure pursuit by the fast-enough velocity type intercepts some attackers
     assert 0 < m["success_rate"] <= 1
     lost = play(_Pursuit(), run_cfg, {"dynamics_types": (12,), "wind": False,

@@ -251,17 +251,18 @@ def test_levers_reuse_main_results_base_job_and_train_each_lever(tmp_path):
     common = ["budget=smoke", "workers=1", f"jobs={store}", "seeds=[0]", "algos=[itd3]"]
     run_experiment("main_results", [*common, "scales=[2]", f"out={tmp_path / 'main'}"])
     out = run_experiment("levers", [*common, "scale=2",
-                                    "levers=[base,turn_rate,turn_rate+mask_done]",
+                                    "levers=[base,turn_rate,paper_obs,paper_obs+mask_done]",
                                     f"out={tmp_path / 'levers'}"])
     runs = sorted((store / "runs").rglob("config.yaml"))
-    assert len(runs) == 3  # base came from main_results
+    # base came from main_results, and turn_rate spells out the default: it is base's job
+    assert len(runs) == 3
     rows = {r["setting"]: r for r in _rows(out / "levers.csv")}
-    assert set(rows) == {"base", "turn_rate", "turn_rate+mask_done"}
-    assert "success_acceleration_mean" in rows["base"]
+    assert {"paper_obs", "paper_obs+mask_done"} <= set(rows)
+    assert "success_acceleration_mean" in rows["paper_obs"]
     import yaml
     cfgs = [yaml.safe_load(p.read_text()) for p in runs]
-    assert sorted((c["env"]["kwargs"].get("obs_turn_rate", False), c["algo"]["mask_done_agents"])
-                  for c in cfgs) == [(False, False), (True, False), (True, True)]
+    assert sorted((c["env"]["kwargs"]["obs_turn_rate"], c["algo"]["mask_done_agents"])
+                  for c in cfgs) == [(False, False), (False, True), (True, False)]
     with pytest.raises(ExperimentError, match="unknown lever"):
         run_experiment("levers", [*common, "scale=2", "levers=[bogus]",
                                   f"out={tmp_path / 'bad'}"])

@@ -103,7 +103,9 @@ def test_policy_json_matches_the_environment(runs, tmp_path):
     spec = export_run(run_dir, "onnx", tmp_path, check=500)
     on_disk = json.loads((tmp_path / "policy.json").read_text())
     assert on_disk == json.loads(json.dumps(spec))
-    env = PerimeterDefenseEnv(2, max_steps=40)
+    env = PerimeterDefenseEnv(2, max_steps=40, obs_turn_rate=True)  # the recipes' game
+    assert on_disk["observation"]["names"][-2:] == ["yaw_rate_over_omega_max",
+                                                    "pitch_rate_over_omega_max"]
     assert on_disk["observation"]["layout"] == {
         k: [s.start, s.stop] for k, s in env.obs_layout.items()}
     assert on_disk["observation"]["dim"] == env.obs_dim == len(on_disk["observation"]["names"])

@@ -150,7 +150,7 @@ def test_critic_input_shapes(name, n):
     td = tr.env.rand_action(td)
     x = builder(td)["defenders", "critic_input"]
     obs_dim, S, A = info["obs_dim"], info["state_dim"], info["action_dim"]
-    assert obs_dim == 3 * n + 9
+    assert obs_dim == 3 * n + 9 + 2  # the paper's layout and the own turn rate
     expect = obs_dim + A if name == "local" else S + n * A
     assert builder.out_dim == expect
     assert x.shape == (4, n, expect)

@@ -419,8 +419,14 @@ def levers(cfg, out: Path) -> None:
     """
     seeds = list(cfg.seeds or BUDGETS[cfg.budget]["seeds"])
     scale = int(cfg.scale)
-    jobs = [job(a, scale, seed, cfg.budget, extra=_lever_overrides(lv, cfg.budget), tag=lv)
-            for a in available(list(cfg.algos)) for lv in cfg.levers for seed in seeds]
+    jobs = {}
+    for a in available(list(cfg.algos)):
+        for lv in cfg.levers:
+            for seed in seeds:
+                j = job(a, scale, seed, cfg.budget, extra=_lever_overrides(lv, cfg.budget),
+                        tag=lv)
+                jobs.setdefault(j.key, j)  # a lever that spells out the recipe is its base
+    jobs = list(jobs.values())
     results, missing = _run(cfg, jobs, out)
     tags = {j.key: j.tags for j in jobs}  # a stored base job carries main_results' tags
     results = [{**r, "tags": tags[r["key"]]} for r in results]
