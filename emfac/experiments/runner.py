@@ -318,16 +318,21 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
 def _adopt(result: dict, job: Job, store_dir: Path, want: dict, source: Path) -> dict | None:
     """A legacy result whose run folder's ``config.yaml`` is the job's configuration, stored
     as a fresh result under the job's key (the legacy file goes); None where it cannot be."""
-    import yaml
-
     from emfac.trainer import atomic_write
 
-    run_dir = Path(result.get("run_dir", ""))
-    if not run_dir.is_absolute():
-        run_dir = store_dir / run_dir
-    if not (run_dir / "config.yaml").exists():
+    given = Path(result.get("run_dir") or "-")
+    # relative to the store, as given (legacy paths: absolute or relative to where the
+    # experiment ran), or the same folder under this store's runs/
+    places = [store_dir / given, given, store_dir / "runs" / Path(*given.parts[-2:])]
+    run_dir = next((p for p in places if (p / "config.yaml").exists()), None)
+    if run_dir is None:
         return None
-    run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    from omegaconf import OmegaConf
+
+    from emfac.recipes import load_run_config
+
+    # the run as the project reads it back: keys added since default as they did then
+    run_cfg = OmegaConf.to_container(load_run_config(run_dir), resolve=True)
     have = _trained(_flat(run_cfg))
     if _differences(want, have):
         return None
