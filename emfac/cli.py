@@ -12,7 +12,7 @@
 
 Bad input (unknown recipe or key, malformed scale, non-positive budgets) prints one line
 ``emfac: error: ...`` and exits with code 2 before anything is written; a recipe is checked
-before torch is imported, so that takes well under a second. Ctrl-C (SIGINT) or SIGTERM
+before torch is imported, so that takes well under a second. Ctrl-C (SIGINT), SIGTERM or SIGHUP
 during ``train`` checkpoints after the update in progress and exits 130.
 """
 from __future__ import annotations

@@ -641,9 +641,15 @@ def summary_text(summary: dict, reference: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+# a closed terminal or a dropped ssh (SIGHUP) stops a run as Ctrl-C and SIGTERM do: with a
+# checkpoint, instead of dying in the middle of writing the replay buffer
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, name))
+
+
 @contextmanager
 def stop_on_signals(trainer: Trainer, abort=None, ignore_after_stop: bool = False):
-    """SIGINT/SIGTERM ask ``trainer`` to stop after the update in progress; a second one
+    """SIGINT/SIGTERM/SIGHUP ask ``trainer`` to stop after the update in progress; a second one
     calls ``abort()`` (default: raise KeyboardInterrupt). Outside the main thread this does
     nothing. ``ignore_after_stop``: once stopped, leave both signals ignored instead of
     restoring the previous handlers (a process about to exit: Python's default handler
@@ -666,7 +672,7 @@ def stop_on_signals(trainer: Trainer, abort=None, ignore_after_stop: bool = Fals
             raise KeyboardInterrupt
         trainer.stop_requested = True
 
-    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
     try:
         yield
     finally:

@@ -51,7 +51,7 @@ def _wait_for(cond, timeout=120.0, proc=None):
     raise AssertionError("timed out")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_signal_checkpoints_exits_130_with_one_line_and_resume_loses_no_row(tmp_path, sig):
     run = tmp_path / "runs" / "itd3_2v2" / "sig"
     proc = subprocess.Popen([EMFAC, "train", "itd3_2v2", *LONG, "run.id=sig"],
