@@ -49,6 +49,9 @@ def cmd_replay(args) -> int:
 
     if args.episode < 0:
         raise RecipeError(f"replay: --episode must be >= 0, got {args.episode}")
+    from emfac.extras import require
+
+    require("plotly", "emfac replay")
     cfg, actor, _, ckpt = load_run(Path(args.run_dir))
     kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     env = env_class()(cfg.env.n_defenders, n_attackers=cfg.env.n_attackers, batch_size=(),

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from emfac.extras import require
 from emfac.recipes import RecipeError
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".pt"}
@@ -142,14 +143,14 @@ def _save(module: nn.Module, obs_dim: int, path: Path, fmt: str, meta: dict) -> 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # torch.jit's and the legacy exporter's deprecations
         if fmt == "onnx":
+            require("onnx", "emfac export --format onnx")
             torch.onnx.export(
                 module, (example,), str(path), input_names=[INPUT_NAME],
                 output_names=[OUTPUT_NAME],
                 dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
                 opset_version=17, dynamo=False,
             )
-            import onnx
-
+            onnx = require("onnx", "emfac export --format onnx")
             model = onnx.load(str(path))
             for k, v in meta.items():
                 model.metadata_props.add(key=k, value=str(v))
@@ -169,7 +170,7 @@ class ExportedPolicy:
         self.format = fmt or self.spec["format"]
         files = [directory / f["file"] for f in self.spec["files"]]
         if self.format == "onnx":
-            import onnxruntime as ort
+            ort = require("onnxruntime", "running an exported ONNX policy")
 
             opts = ort.SessionOptions()
             opts.intra_op_num_threads = threads

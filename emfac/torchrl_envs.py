@@ -120,6 +120,10 @@ def make_mpe(cfg, num_envs: int, seed: int) -> TransformedEnv:
     ``parallel_env`` with ``N = env.n_defenders``."""
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
+    from emfac.extras import require
+
+    require("mpe2", f"env.name=mpe ({cfg.recipe})")
+
     kwargs = {"continuous_actions": True, **_kwargs(cfg), "N": int(cfg.env.n_defenders)}
 
     def one():
@@ -145,6 +149,10 @@ def make_vmas(cfg, num_envs: int, seed: int) -> TransformedEnv:
     ``max_steps``: episodes are truncated by TorchRL's ``StepCounter`` (VMAS's own
     ``max_steps`` would mark the time limit as terminated)."""
     from torchrl.envs.libs.vmas import VmasEnv
+
+    from emfac.extras import require
+
+    require("vmas", f"env.name=vmas ({cfg.recipe})")
 
     kwargs = _kwargs(cfg)
     max_steps = kwargs.pop("max_steps", None)

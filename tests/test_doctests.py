@@ -5,7 +5,7 @@ import importlib
 import pytest
 
 MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
-           "emfac.losses.imitation"]
+           "emfac.losses.imitation", "emfac.extras"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -161,3 +161,22 @@ def test_scripted_recipe_has_nothing_to_export(tmp_path):
     with pytest.raises(RecipeError, match="scripted"):
         export_run(run_dir, "onnx", tmp_path / "out", check=0)
     assert main(["export", str(run_dir)]) == 2
+
+
+@pytest.mark.parametrize("command,module", [
+    (["export", "{run}", "--format", "onnx", "--out", "{out}"], "onnx"),
+    (["replay", "{run}", "--out", "{out}/r.html"], "plotly"),
+])
+def test_a_missing_extra_is_named_in_one_line(runs, tmp_path, monkeypatch, capsys, command,
+                                              module):
+    """Without the deploy extra the command says which extra to install and exits 2."""
+    import sys
+
+    from emfac.cli import main
+
+    monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails
+    argv = [a.format(run=runs["itd3"], out=tmp_path) for a in command]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install -e '.[deploy]'" in err[0] and module in err[0]
+    assert "Traceback" not in err[0]

@@ -488,10 +488,9 @@ def clean_store(store_dir: Path, everything: bool = False, dry_run: bool = False
 
 
 def _run_ray(jobs: list[Job], runs_root: str, store) -> None:
-    try:
-        import ray
-    except ImportError as e:  # pragma: no cover - depends on the optional extra
-        raise RuntimeError("launcher=ray needs Ray: pip install -e '.[ray]'") from e
+    from emfac.extras import require
+
+    ray = require("ray", "launcher=ray")
     started_here = not ray.is_initialized()
     if started_here:
         # joins RAY_ADDRESS's cluster when set, else starts Ray on this machine
