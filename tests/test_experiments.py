@@ -253,11 +253,13 @@ def test_levers_reuse_main_results_base_job_and_train_each_lever(tmp_path):
     out = run_experiment("levers", [*common, "scale=2",
                                     "levers=[base,turn_rate,paper_obs,paper_obs+mask_done]",
                                     f"out={tmp_path / 'levers'}"])
-    runs = sorted((store / "runs").rglob("config.yaml"))
+    runs = sorted(p for p in (store / "runs").rglob("config.yaml") if "itd3" in str(p))
     # base came from main_results, and turn_rate spells out the default: it is base's job
     assert len(runs) == 3
     rows = {r["setting"]: r for r in _rows(out / "levers.csv")}
-    assert {"paper_obs", "paper_obs+mask_done"} <= set(rows)
+    assert {"paper_obs", "paper_obs+mask_done", "reference"} <= set(rows)
+    refs = [r["algo"] for r in _rows(out / "levers.csv") if r["setting"] == "reference"]
+    assert sorted(refs) == ["planner", "rule_based"]  # the top line and the baseline
     assert "success_acceleration_mean" in rows["paper_obs"]
     import yaml
     cfgs = [yaml.safe_load(p.read_text()) for p in runs]

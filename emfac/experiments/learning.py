@@ -426,6 +426,10 @@ def levers(cfg, out: Path) -> None:
                 j = job(a, scale, seed, cfg.budget, extra=_lever_overrides(lv, cfg.budget),
                         tag=lv)
                 jobs.setdefault(j.key, j)  # a lever that spells out the recipe is its base
+    # the top line and the paper's baseline on the same games (scripted: seconds)
+    for ref in available(["planner", "rule_based"]):
+        j = job(ref, scale, 0, cfg.budget, tag="reference")
+        jobs.setdefault(j.key, j)
     jobs = list(jobs.values())
     results, missing = _run(cfg, jobs, out)
     tags = {j.key: j.tags for j in jobs}  # a stored base job carries main_results' tags
