@@ -47,12 +47,13 @@ def train_rung(algo: str, rung: str, updates: int, seed: int, out: Path, overrid
 
 
 def reference(algo: str, rung: str, which: str, overrides=()) -> dict:
-    """The untrained actor (``algo``'s, seed 0) or the rule-based defence on the same games."""
+    """The untrained actor (``algo``'s, seed 0), the rule-based defence or the privileged
+    planner (the top line) on the same games."""
     from emfac.evaluate import evaluate
     from emfac.recipes import compose
     from emfac.trainer import Trainer
 
-    name = f"rule_based_{rung}" if which == "rule_based" else f"{algo}_{rung}"
+    name = f"{which}_{rung}" if which in ("rule_based", "planner") else f"{algo}_{rung}"
     cfg = compose(name, ["trainer.progress=false", *overrides])
     return evaluate(Trainer(cfg).actor, cfg)
 
@@ -84,13 +85,14 @@ def main(argv=None) -> list[dict]:
         coll = torch.tensor([r["collision_rate"] for r in runs], dtype=torch.float64)
         untrained = reference(args.algo, rung, "untrained", args.overrides)
         rule = reference(args.algo, rung, "rule_based", args.overrides)
+        planner = reference(args.algo, rung, "planner", args.overrides)
         rows.append({
             "rung": rung, "updates": budget[rung], "frames": runs[0]["frames"],
             "seeds": len(runs), "success": succ.mean().item(),
             "success_spread": succ.std(unbiased=False).item(), "collisions": coll.mean().item(),
             "untrained": untrained["success_rate"], "rule_based": rule["success_rate"],
             "rule_based_collisions": rule["collision_rate"],
-            "wall_s": time.perf_counter() - t0,
+            "planner": planner["success_rate"], "wall_s": time.perf_counter() - t0,
         })
         print(_line(rows[-1]), flush=True)
     table = markdown(rows, args.algo)
@@ -102,18 +104,20 @@ def main(argv=None) -> list[dict]:
 
 def _line(r: dict) -> str:
     return (f"{r['rung']:>13s}: {r['success']:.3f} +- {r['success_spread']:.3f} "
-            f"(untrained {r['untrained']:.3f}, rule-based {r['rule_based']:.3f}) "
+            f"(untrained {r['untrained']:.3f}, rule-based {r['rule_based']:.3f}, "
+            f"planner {r['planner']:.3f}) "
             f"after {r['updates']} updates, {r['frames']} frames, {r['wall_s']:.0f} s")
 
 
 def markdown(rows: list[dict], algo: str) -> str:
-    head = ("| rung | updates | frames | seeds | success | collisions | untrained | "
-            "rule-based | rule-based collisions | wall s |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    head = ("| rung | updates | frames | seeds | success | collisions | planner | untrained | "
+            "rule-based | rule-based collisions | wall s |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     body = "".join(
         f"| {r['rung']} | {r['updates']} | {r['frames']} | {r['seeds']} | "
         f"{r['success']:.3f} +- {r['success_spread']:.3f} | {r['collisions']:.4f} | "
-        f"{r['untrained']:.3f} | {r['rule_based']:.3f} | {r['rule_based_collisions']:.4f} | "
-        f"{r['wall_s']:.0f} |\n" for r in rows)
+        f"{r['planner']:.3f} | {r['untrained']:.3f} | {r['rule_based']:.3f} | "
+        f"{r['rule_based_collisions']:.4f} | {r['wall_s']:.0f} |\n" for r in rows)
     return f"# Learning ladder: {algo}\n\n" + head + body
 
 
