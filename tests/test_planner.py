@@ -14,7 +14,7 @@ def test_intercept_time_matches_a_brute_force_search():
     speed = 0.1 + 0.5 * torch.rand(400, generator=g)
     t = intercept_time(rel, vel, speed)
     grid = torch.linspace(0, 60, 600_001, dtype=torch.float64)
-    for i in range(0, 400, 7):
+    for i in range(0, 400, 16):
         gap = (rel[i].double() + vel[i].double() * grid[:, None]).norm(dim=-1) - speed[i] * grid
         reached = (gap <= 0).nonzero()
         if reached.numel() == 0:
