@@ -97,7 +97,8 @@ def _labelled(result) -> dict:
     return tags
 
 
-def _aggregate(rows, by=("algo", "scale", "setting")):
+def _aggregate(rows, by=("algo", "scale", "setting"),
+               metrics=("test_reward", "success_rate", "collision_rate", "wall_time_s")):
     groups = defaultdict(list)
     for r in rows:
         groups[tuple(r[k] for k in by)].append(r)
@@ -105,8 +106,8 @@ def _aggregate(rows, by=("algo", "scale", "setting")):
     for key, rs in groups.items():
         row = dict(zip(by, key))
         row["seeds"] = len(rs)
-        for m in ("test_reward", "success_rate", "collision_rate", "wall_time_s"):
-            v = np.array([r[m] for r in rs if r[m] is not None], dtype=float)
+        for m in metrics:
+            v = np.array([r[m] for r in rs if r.get(m) is not None], dtype=float)
             row[f"{m}_mean"] = float(v.mean()) if v.size else float("nan")
             row[f"{m}_std"] = float(v.std()) if v.size else float("nan")
         out.append(row)
@@ -438,12 +439,8 @@ def levers(cfg, out: Path) -> None:
                                                    "test_reward", "wall_time_s", "frames",
                                                    "updates")},
              **{c[:-5]: r.get(c[:-5]) for c in _CONTROL_COLS}} for r in results]
-    final = _aggregate(rows)
-    for row in final:
-        for c in _CONTROL_COLS:
-            v = [r[c[:-5]] for r in rows if (r["algo"], r["setting"]) ==
-                 (row["algo"], row["setting"]) and r.get(c[:-5]) is not None]
-            row[c] = float(np.mean(v)) if v else float("nan")
+    final = _aggregate(rows, metrics=("test_reward", "success_rate", "collision_rate",
+                                      "wall_time_s", *(c[:-5] for c in _CONTROL_COLS)))
     write_csv(out / "levers.csv", final)
     curves = _curve_rows(results)
     write_csv(out / "curves.csv", curves)

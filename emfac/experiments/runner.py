@@ -117,16 +117,13 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     torch.set_num_threads(1)
     overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
                  "checkpoint.save_buffer=false"]
-    cfg = compose(job.recipe, overrides)
-    trainer = start_run(cfg)
+    trainer = start_run(compose(job.recipe, overrides))
     if in_process:
         with stop_on_signals(trainer):
             summary = trainer.train()
     else:
         summary = trainer.train()
-    from omegaconf import OmegaConf
-
-    config = _trained(_flat(OmegaConf.to_container(cfg, resolve=True)))
+    config = training_config(job.recipe, job.overrides)  # cfg without where it ran
     return _result(summary, job, config, provenance(), Path(runs_root).parent)
 
 
@@ -195,15 +192,7 @@ def _flat(d, prefix=""):
 
 def config_difference(job: Job, run_cfg: dict) -> dict:
     """``{key: (job's value, run's value)}`` over the keys that change what a run trains."""
-    from omegaconf import OmegaConf
-
-    from emfac.recipes import compose
-
-    want = _flat(OmegaConf.to_container(compose(job.recipe, job.overrides), resolve=True))
-    have = _flat(run_cfg)
-    pairs = {k: (want.get(k, "<absent>"), have.get(k, "<absent>"))
-             for k in sorted(set(want) | set(have)) if not k.startswith(_PLACE_KEYS)}
-    return {k: (a, b) for k, (a, b) in pairs.items() if a != b}
+    return _differences(training_config(job.recipe, job.overrides), _trained(_flat(run_cfg)))
 
 
 def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
