@@ -58,7 +58,14 @@ from .dynamics import (
     heading_vector,
     wrap_angle,
 )
-from .env import DEFENDER_STATE_DIM, GROUP, OTHER_DIM, PerimeterDefenseEnv
+from .env import (
+    DEFENDER_STATE_DIM,
+    GROUP,
+    OTHER_DIM,
+    PerimeterDefenseEnv,
+    _off_diagonal,
+    _unit,
+)
 
 
 def intercept_time(rel: torch.Tensor, target_vel: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
@@ -180,8 +187,10 @@ class InterceptPlanner(TensorDictModuleBase):
             state = tensordict["state"][..., : DEFENDER_STATE_DIM * self.n]
             d_state = state.unflatten(-1, (self.n, DEFENDER_STATE_DIM))
             all_vel = d_state[..., 3:6]
-            others_vel = _off_diagonal(all_vel.unsqueeze(-3).expand(*all_vel.shape[:-2], self.n,
-                                                                      self.n, 3))
+            # (..., n, n, 3), row i holding every defender's velocity; the env's helper cuts
+            # the diagonal of the last two dims, so the 3 components go in front for it
+            rows = all_vel.unsqueeze(-3).expand(*all_vel.shape[:-2], self.n, self.n, 3)
+            others_vel = _off_diagonal(rows.movedim(-1, 0)).movedim(0, -1)
         else:
             seen = self._remembered("others", others_pos, fast)
             others_vel = (torch.zeros_like(others_pos) if seen is None else
@@ -292,14 +301,3 @@ def _compensate(u, drift, speed):
     lam = ud + disc.clamp_min(0).sqrt()
     h = _unit(lam.unsqueeze(-1) * u - drift)
     return torch.where((disc > 0).unsqueeze(-1), h, u)
-
-
-def _unit(v: torch.Tensor) -> torch.Tensor:
-    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-
-
-def _off_diagonal(x: torch.Tensor) -> torch.Tensor:
-    """(..., n, n, k) -> (..., n, n - 1, k): row i without entry i."""
-    n = x.shape[-2]
-    keep = ~torch.eye(n, dtype=torch.bool, device=x.device)
-    return x[..., keep, :].unflatten(-2, (n, n - 1))
