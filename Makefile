@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	# torch first and by exact version, so pip takes the local CPU wheel and no resolver
 	# ever reaches for a CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,ray,deploy,envs]'
+	$(BIN)/pip install --quiet -e '.[dev,ray,deploy,envs,stats]'
 	touch $@
 
 # Debian's Chromium for the replay's browser test (tests/test_replay_html.py), installed only

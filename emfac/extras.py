@@ -11,7 +11,7 @@ from emfac.recipes import RecipeError
 
 # the pyproject.toml extra that brings each optional top-level module
 EXTRAS = {"onnx": "deploy", "onnxruntime": "deploy", "plotly": "deploy", "ray": "ray",
-          "mpe2": "envs", "vmas": "envs"}
+          "mpe2": "envs", "vmas": "envs", "rliable": "stats"}
 
 
 class MissingExtra(RecipeError):

@@ -108,12 +108,12 @@ def run_experiment(name: str, overrides: Sequence[str] = ()) -> Path:
     return out
 
 
-MODULES = ("analysis", "deployment", "learning", "nash_experiments")
+MODULES = ("analysis", "deployment", "learning", "nash_experiments", "store_report")
 
 
 def _load_all() -> None:
     # they register themselves
-    from . import analysis, deployment, learning, nash_experiments  # noqa: F401
+    from . import analysis, deployment, learning, nash_experiments, store_report  # noqa: F401
 
 
 def list_experiments() -> list[tuple[str, str]]:

@@ -1,0 +1,486 @@
+"""The results tables and figures of ``docs/``, generated from the job store.
+
+``emfac experiment report jobs=results/jobs`` reads every stored result, keeps the *fresh* ones
+(whose recorded configuration is what their recipe and overrides resolve to now; stale and
+legacy results are listed, never drawn), names each result's setting from its overrides
+(``default`` when its configuration is the recipe's own at its budget, else the lever of
+``LEVERS`` it is, or its overrides), and writes:
+
+- ``<out>/summary.md`` with every table, ``<out>/results.csv`` with one row per result;
+- the generated blocks of the Markdown files under ``docs``: the lines between
+  ``<!-- report:<block> -->`` and ``<!-- /report:<block> -->`` (the rest of a file is prose
+  and stays as it is);
+- the figures under ``figures``.
+
+Statistics over seeds are rliable's (Agarwal et al., 2021): the interquartile mean (IQM) with
+a stratified-bootstrap 95% interval, and the probability of improvement P(X > Y) with its
+interval. A row says "ahead" or "behind" only where that interval excludes 0.5. The mean and
+the population standard deviation (numpy's ``std``, ``ddof=0``) stand beside them. With three
+seeds the IQM equals the mean (a quarter of three runs trims none) and the bootstrap draws
+from ten distinct resamples: the intervals are wide, and they say so. Each group's bootstrap
+draws from its own seeded generator (a hash of its name), so the tables are the same on every
+machine and a new result changes only the rows it belongs to.
+
+>>> block = "<!-- report:x -->\\nold\\n<!-- /report:x -->"
+>>> fill_blocks("a\\n" + block + "\\nb\\n", {"x": "new\\n"})
+'a\\n<!-- report:x -->\\nnew\\n<!-- /report:x -->\\nb\\n'
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import warnings
+import zlib
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from . import ExperimentError, experiment
+from .learning import ABLATION_ALGOS, BUDGETS, LEVERS, OBSERVATIONS, PAPER_ALGOS
+from .report import pyplot, save_png, write_csv, write_markdown
+from .runner import _differences, training_config
+
+SCALES = (5, 10, 20)
+REFERENCES = ("planner", "planner_obs", "dagger")  # above the learners; rule_based below
+SCRIPTED = ("planner", "planner_obs", "rule_based")  # deterministic on the fixed games
+CONTROLS = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
+# names for override groups that are not learning levers (the planners' options)
+NAMED = {"memoryless": ("algo.planner_memory=false",)}
+# The paper's Table (ablation, 20 per side): success rate in percent, mean +- std
+PAPER_ABLATION = {"emfac": (65.75, 6.73), "emfac_wo_att_a": (62.50, 9.90),
+                  "emfac_wo_emf": (57.75, 12.30), "emfac_wo_att_s": (45.13, 4.68),
+                  "emfac_wo_att_as": (42.88, 6.65), "mtmfac": (42.08, 8.42)}
+ABLATION_NAMES = {"emfac": "EMFAC", "emfac_wo_att_a": "w/o Att-A", "emfac_wo_emf": "w/o EMF",
+                  "emfac_wo_att_s": "w/o Att-S", "emfac_wo_att_as": "w/o Att-AS",
+                  "mtmfac": "MTMFAC"}
+# The orderings the paper's text draws from its ablation table
+PAPER_ORDERINGS = (("emfac", "emfac_wo_att_a"), ("emfac", "emfac_wo_emf"),
+                   ("emfac", "emfac_wo_att_s"), ("emfac", "emfac_wo_att_as"),
+                   ("emfac_wo_att_a", "emfac_wo_att_s"), ("emfac_wo_att_s", "emfac_wo_att_as"),
+                   ("emfac_wo_emf", "mtmfac"))
+BLOCK = re.compile(r"(<!-- report:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /report:(?P=name) -->)",
+                   re.DOTALL)
+
+
+def fill_blocks(text: str, blocks: dict[str, str]) -> str:
+    """``text`` with the body of every ``report:<name>`` block replaced by ``blocks[name]``;
+    a block the report does not make is an error (a misspelt name would silently stay old)."""
+
+    def body(m):
+        name = m.group("name")
+        if name not in blocks:
+            raise ExperimentError(f"unknown report block {name!r}; known: {sorted(blocks)}")
+        return m.group(1) + blocks[name] + m.group(4)
+
+    return BLOCK.sub(body, text)
+
+
+# --- reading the store ------------------------------------------------------------------------
+
+def read_store(store: Path) -> tuple[list[dict], list[str], list[str]]:
+    """``(fresh results, stale keys with the differing keys, legacy keys)`` of a job store."""
+    fresh, stale, legacy = [], [], []
+    for path in sorted(Path(store).glob("*.json")):
+        result = json.loads(path.read_text())
+        have = result.get("config")
+        if have is None:
+            legacy.append(path.stem)
+            continue
+        want = training_config(result["recipe"], result.get("overrides") or ())
+        diff = _differences(want, have)
+        if diff:
+            stale.append(f"{path.stem} ({', '.join(sorted(diff)[:4])})")
+        else:
+            fresh.append(result)
+    return fresh, stale, legacy
+
+
+def _split_recipe(recipe: str) -> tuple[str, int | None]:
+    algo, _, scale = recipe.rpartition("_")
+    n = scale.split("v")[0]
+    return (algo, int(n)) if n.isdigit() else (recipe, None)
+
+
+def _budget(overrides: tuple[str, ...]) -> tuple[str | None, tuple[str, ...]]:
+    """The budget whose overrides a job's start with, and the overrides after them."""
+    for name in sorted(BUDGETS, key=lambda b: -len(BUDGETS[b]["overrides"])):
+        b = BUDGETS[name]
+        head = (*b["overrides"], f"trainer.total_frames={b['frames']}")
+        if overrides[:len(head)] == head:
+            rest = overrides[len(head):]
+            return name, tuple(o for o in rest if not o.startswith("seed="))
+    return None, overrides
+
+
+def _value(override: str):
+    import yaml
+
+    key, _, v = override.partition("=")
+    return key, yaml.safe_load(v) if v else None
+
+
+def setting_of(result: dict) -> tuple[str | None, str]:
+    """``(budget, setting)`` of a stored result: ``default`` when its configuration is its
+    recipe's at that budget, else the names of the override groups it adds (``LEVERS``,
+    ``NAMED``, the budget's length multiples), joined by ``+``, with any other override
+    spelt out."""
+    budget, extra = _budget(tuple(result.get("overrides") or ()))
+    if budget is None:
+        return None, " ".join(extra)
+    b = BUDGETS[budget]
+    base = training_config(result["recipe"], (*b["overrides"],
+                                              f"trainer.total_frames={b['frames']}",
+                                              f"seed={result['seed']}"))
+    if not _differences(base, result["config"]):
+        return budget, "default"
+    # what the default already is says nothing (obs_turn_rate=true)
+    extra = [o for o in extra if base.get(_value(o)[0], object()) != _value(o)[1]]
+    order = [*LEVERS, *NAMED]
+    groups = {name: [o for o in group if base.get(_value(o)[0], object()) != _value(o)[1]]
+              for name, group in {**LEVERS, **NAMED}.items()}
+    names = []
+    # the largest group first; of equal groups the first listed (turn_rate_mask, spelt at
+    # the turn-rate default, is mask_done)
+    for name, group in sorted(groups.items(), key=lambda g: (-len(g[1]), order.index(g[0]))):
+        if group and all(o in extra for o in group):
+            names.append(name)
+            extra = [o for o in extra if o not in group]
+    for o in list(extra):
+        key, v = _value(o)
+        if key == "trainer.total_frames" and isinstance(v, int) and v % b["frames"] == 0:
+            names.append(f"length_x{v // b['frames']}")
+            extra.remove(o)
+    names.sort(key=lambda n: order.index(n) if n in order else len(order))
+    return budget, "+".join([*names, *extra])
+
+
+def _rows(results: list[dict]) -> list[dict]:
+    rows = []
+    for r in results:
+        algo, scale = _split_recipe(r["recipe"])
+        budget, setting = setting_of(r)
+        rows.append({"algo": algo, "scale": scale, "seed": r["seed"], "budget": budget,
+                     "setting": setting, "key": r["key"],
+                     **{k: r.get(k) for k in ("success_rate", "collision_rate", "test_reward",
+                                              "updates", "wall_time_s")},
+                     **{c: r.get(f"success_{c}") for c in CONTROLS},
+                     "_curve": r.get("curve") or []})
+    return rows
+
+
+# --- statistics (rliable) ---------------------------------------------------------------------
+
+class Stats:
+    """rliable's interval estimates with one seeded generator per named group."""
+
+    def __init__(self, reps: int):
+        from emfac.extras import require
+
+        library = require("rliable.library", "the results report's statistics")
+        self.reps, self.library = reps, library
+        self.metrics = require("rliable.metrics", "the results report's statistics")
+
+    def _estimate(self, name, scores, fn):
+        seed = zlib.crc32(name.encode())
+        # rliable's StratifiedBootstrap draws from numpy's global generator, whatever
+        # random_state says: seed both, and give the global one back as it was
+        state = np.random.get_state()
+        np.random.seed(seed)
+        try:
+            with warnings.catch_warnings():  # arch: random_state is deprecated (honoured)
+                warnings.simplefilter("ignore")
+                point, ci = self.library.get_interval_estimates(
+                    {name: scores}, fn, reps=self.reps, random_state=np.random.RandomState(seed))
+        finally:
+            np.random.set_state(state)
+        return float(np.ravel(point[name])[0]), tuple(float(c) for c in np.ravel(ci[name]))
+
+    def iqm(self, name: str, values) -> tuple[float, tuple[float, float] | None]:
+        x = np.asarray(values, dtype=float)[:, None]
+        if len(x) < 2:
+            return float(x.mean()), None
+        return self._estimate(name, x, lambda s: np.array([self.metrics.aggregate_iqm(s)]))
+
+    def improvement(self, name: str, xs, ys) -> tuple[float, tuple[float, float]] | None:
+        """P(X > Y) over pairs of runs, with its interval; None below two runs each."""
+        if len(xs) < 2 or len(ys) < 2:
+            return None
+        x, y = (np.asarray(v, dtype=float)[:, None] for v in (xs, ys))
+        return self._estimate(name, (x, y), self.metrics.probability_of_improvement)
+
+
+def _verdict(p) -> str:
+    if p is None:
+        return "-"
+    lo, hi = p[1]
+    return "ahead" if lo > 0.5 else "behind" if hi < 0.5 else "not separated"
+
+
+def _groups(rows, budget):
+    out = defaultdict(list)
+    for r in rows:
+        if r["budget"] == budget and r["scale"] is not None:
+            out[(r["scale"], r["algo"], r["setting"])].append(r)
+    for rs in out.values():
+        rs.sort(key=lambda r: r["seed"])
+    return out
+
+
+def _succ(rs):
+    return [r["success_rate"] for r in rs]
+
+
+def _mean_std(v) -> str:
+    v = np.asarray(v, dtype=float)
+    return f"{v.mean():.3f}" if len(v) == 1 else f"{v.mean():.3f} ± {v.std():.3f}"
+
+
+def _iqm_cell(stats, name, v) -> str:
+    point, ci = stats.iqm(name, v)
+    return f"{point:.3f}" if ci is None else f"{point:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def _p_cell(p) -> str:
+    return "-" if p is None else f"{p[0]:.2f} [{p[1][0]:.2f}, {p[1][1]:.2f}]"
+
+
+def _table(header, lines) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(map(str, line)) + " |" for line in lines]
+    return "\n".join(out) + "\n"
+
+
+def _order(algo: str) -> tuple:
+    learners = [a for a in PAPER_ALGOS if a != "rule_based"]
+    learners += [a for a in ABLATION_ALGOS if a not in learners]
+    if algo in REFERENCES:
+        return (0, REFERENCES.index(algo))
+    if algo in learners:
+        return (1, learners.index(algo))
+    return (3, 0) if algo == "rule_based" else (2, algo)
+
+
+def _label(algo: str) -> str:
+    return {"planner": "planner (privileged)", "planner_obs": "planner_obs (observation, "
+            "memory)", "dagger": "dagger (student of the planner)"}.get(algo, algo)
+
+
+# --- the blocks -------------------------------------------------------------------------------
+
+def defaults_block(groups, stats, budget) -> str:
+    """Per scale: every algorithm at its recipe's defaults."""
+    parts = []
+    for scale in SCALES:
+        at = {a: rs for (s, a, st), rs in groups.items() if s == scale and st == "default"}
+        if not at:
+            continue
+        itd3 = _succ(at.get("itd3", []))
+        lines = []
+        for algo in sorted(at, key=_order):
+            rs, v = at[algo], _succ(at[algo])
+            learner = algo not in (*REFERENCES, *SCRIPTED)
+            p = (stats.improvement(f"{budget}/{scale}/{algo}>itd3", v, itd3)
+                 if learner and algo != "itd3" else None)
+            updates = np.mean([r["updates"] or 0 for r in rs])
+            lines.append([_label(algo), len(rs), _iqm_cell(stats, f"{budget}/{scale}/{algo}", v),
+                          _mean_std(v), f"{np.mean([r['collision_rate'] for r in rs]):.4f}",
+                          _p_cell(p), _verdict(p),
+                          f"{int(updates):,}".replace(",", " ") if updates else "-",
+                          f"{np.mean([r['wall_time_s'] or 0 for r in rs]) / 60:.0f}"
+                          if updates else "-"])
+        missing = [a for a in sorted({*PAPER_ALGOS, *ABLATION_ALGOS}, key=_order) if a not in at]
+        parts.append(
+            f"**{scale}v{scale}**\n\n" + _table(
+                ["algorithm", "runs", "success IQM [95% CI]", "success mean ± std",
+                 "collisions", "P(> ITD3) [95% CI]", "against ITD3", "updates",
+                 "minutes per run"], lines)
+            + (f"\nNot trained at the defaults at {scale}v{scale}: "
+               + ", ".join(missing) + ".\n" if missing else ""))
+    return "\n".join(parts) if parts else "(no stored results at the defaults)\n"
+
+
+def by_type_block(groups) -> str:
+    """Success per control variant of the dynamics types, at the defaults."""
+    lines = []
+    for (scale, algo, setting), rs in sorted(groups.items(),
+                                              key=lambda g: (g[0][0], _order(g[0][1]))):
+        if setting != "default":
+            continue
+        cells = [f"{np.mean([r[c] for r in rs]):.3f}" if all(r[c] is not None for r in rs)
+                 else "-" for c in CONTROLS]
+        lines.append([f"{scale}v{scale}", _label(algo), len(rs), *cells])
+    return _table(["scale", "algorithm", "runs", *CONTROLS], lines) if lines else "(none)\n"
+
+
+def levers_block(groups, stats, budget) -> str:
+    """Every setting other than the default, against the same algorithm's default."""
+    lines = []
+    for (scale, algo, setting), rs in sorted(
+            groups.items(), key=lambda g: (g[0][0], _order(g[0][1]), g[0][2])):
+        if setting == "default" or algo in SCRIPTED:
+            continue
+        base = groups.get((scale, algo, "default"), [])
+        v, b = _succ(rs), _succ(base)
+        p = stats.improvement(f"{budget}/{scale}/{algo}/{setting}>default", v, b)
+        delta = f"{np.mean(v) - np.mean(b):+.3f}" if b else "-"
+        lines.append([f"{scale}v{scale}", algo, setting, len(rs),
+                      _iqm_cell(stats, f"{budget}/{scale}/{algo}/{setting}", v), _mean_std(v),
+                      f"{np.mean([r['collision_rate'] for r in rs]):.4f}", delta, _p_cell(p),
+                      _verdict(p)])
+    return _table(["scale", "algorithm", "setting", "runs", "success IQM [95% CI]",
+                   "success mean ± std", "collisions", "Δ mean against default",
+                   "P(> default) [95% CI]", "against default"], lines) if lines else "(none)\n"
+
+
+def observation_block(groups) -> str:
+    """The scripted policies on what each observation carries: success, collisions and
+    success per control variant, per scale."""
+    policies = [("planner (privileged)", "planner", "", ["paper"]),
+                ("planner_obs (memory)", "planner_obs", "", list(OBSERVATIONS)),
+                ("planner_obs (memoryless)", "planner_obs", "memoryless", list(OBSERVATIONS)),
+                ("rule_based", "rule_based", "", ["paper"])]
+    lever = {"paper": "paper_obs", "turn_rate": "", "turn_rate_target": "target_features"}
+    shown = {"paper": "paper", "turn_rate": "+ turn rate",
+             "turn_rate_target": "+ turn rate + target features"}
+    lines = []
+    for scale in SCALES:
+        for name, algo, variant, observations in policies:
+            for o in observations:
+                setting = "+".join(s for s in (lever[o], variant) if s) or "default"
+                rs = groups.get((scale, algo, setting))
+                if rs:
+                    r = rs[0]
+                    lines.append([scale, name, shown[o], f"{r['success_rate']:.3f}",
+                                  f"{r['collision_rate']:.4f}",
+                                  *(f"{r[c]:.3f}" for c in CONTROLS)])
+    return _table(["scale", "policy", "observation", "success", "collisions", *CONTROLS],
+                  lines) if lines else "(none)\n"
+
+
+def ablation_block(groups, stats, budget, scale=20) -> str:
+    """The paper's ablation table beside the stored runs at the same scale, and each of the
+    paper's orderings with the probability that it holds."""
+    at = {a: _succ(groups.get((scale, a, "default"), [])) for a in PAPER_ABLATION}
+    lines = []
+    for a, (mean, std) in PAPER_ABLATION.items():
+        v = at[a]
+        lines.append([ABLATION_NAMES[a], f"{mean / 100:.4f} ± {std / 100:.4f}", len(v),
+                      _iqm_cell(stats, f"{budget}/{scale}/{a}", v) if v else "not trained",
+                      _mean_std(v) if v else "-"])
+    for ref in ("itd3", "rule_based", "planner"):
+        v = _succ(groups.get((scale, ref, "default"), []))
+        if v:
+            lines.append([_label(ref), "-", len(v), _iqm_cell(stats, f"{budget}/{scale}/{ref}", v),
+                          _mean_std(v)])
+    orders = []
+    for x, y in PAPER_ORDERINGS:
+        p = stats.improvement(f"{budget}/{scale}/{x}>{y}", at[x], at[y])
+        holds = {"ahead": "holds", "behind": "reversed", "not separated": "not separated",
+                 "-": "not trained (2 runs each needed)"}[_verdict(p)]
+        orders.append([f"{ABLATION_NAMES[x]} > {ABLATION_NAMES[y]}", _p_cell(p), holds])
+    return (_table(["variant", "paper (mean ± std over its seeds)", "runs",
+                    "success IQM [95% CI]", "success mean ± std"], lines)
+            + "\n" + _table(["the paper's ordering", "P(holds) [95% CI]", "here"], orders))
+
+
+def store_block(fresh, stale, legacy, store) -> str:
+    return (f"The store holds {len(fresh)} fresh results, {len(stale)} stale and "
+            f"{len(legacy)} legacy (neither is drawn).\n"
+            + (("\nStale (the keys that differ from what the job resolves to): "
+                + "; ".join(stale) + ".\n") if stale else ""))
+
+
+# --- figures ----------------------------------------------------------------------------------
+
+def plot_curves(groups, path: Path) -> None:
+    """Evaluation success against updates at the defaults, one panel per scale: the mean
+    over seeds (thin: each seed), the scripted policies as dashed lines."""
+    scales = [s for s in SCALES if any(k[0] == s and k[2] == "default" for k in groups)]
+    if not scales:
+        return
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(scales), figsize=(4.4 * len(scales), 3.4), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    algos = sorted({k[1] for k in groups if k[2] == "default" and k[1] not in SCRIPTED},
+                   key=_order)
+    for ax, scale in zip(axes[0], scales):
+        for algo in sorted({k[1] for k in groups if k[0] == scale and k[2] == "default"},
+                           key=_order):
+            rs = groups[(scale, algo, "default")]
+            if algo in SCRIPTED:
+                y = np.mean(_succ(rs))
+                ax.axhline(y, color="0.4", linestyle="--", linewidth=1)
+                ax.annotate(algo, (0.99, y), ha="right", va="bottom", fontsize=7, color="0.3",
+                            xycoords=("axes fraction", "data"))
+                continue
+            color = colors[algos.index(algo) % len(colors)]
+            pts = defaultdict(list)
+            for r in rs:
+                c = [(p["updates"], p["eval_success_rate"]) for p in r["_curve"]
+                     if p.get("eval_success_rate") is not None]
+                if c:
+                    ax.plot(*zip(*c), color=color, alpha=0.3, linewidth=0.8)
+                for u, s in c:
+                    pts[u].append(s)
+            xs = [u for u in sorted(pts) if len(pts[u]) == len(rs)]
+            ax.plot(xs, [np.mean(pts[u]) for u in xs], color=color, marker="o", markersize=3,
+                    label=f"{algo} ({len(rs)})")
+        ax.set_title(f"{scale}v{scale}")
+        ax.set_xlabel("updates")
+        ax.set_ylabel("evaluation success")
+        ax.set_ylim(0, 1)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    save_png(fig, path)
+
+
+# --- the command ------------------------------------------------------------------------------
+
+def make_report(store: Path, budget: str = "local", reps: int = 1000):
+    """``(blocks, rows)``: every generated block's Markdown and one row per fresh result."""
+    if not Path(store).is_dir():
+        raise ExperimentError(f"no job store at {store}")
+    fresh, stale, legacy = read_store(Path(store))
+    rows = _rows(fresh)
+    groups = _groups(rows, budget)
+    stats = Stats(reps)
+    blocks = {
+        "store": store_block(fresh, stale, legacy, store),
+        "defaults": defaults_block(groups, stats, budget),
+        "by_type": by_type_block(groups),
+        "levers": levers_block(groups, stats, budget),
+        "observation": observation_block(groups),
+        "ablation": ablation_block(groups, stats, budget),
+    }
+    return blocks, rows, groups
+
+
+@experiment("report", {"docs": "docs", "figures": "docs/figures", "reps": 1000})
+def report(cfg, out: Path) -> None:
+    """Every results table and figure of the docs, from the job store (``jobs``): fresh
+    results only, rliable's statistics over seeds; fills the ``report:`` blocks of
+    ``docs/*.md`` (``docs=null``: only ``<out>``)."""
+    if cfg.train is not True or cfg.add_runs or cfg.legacy:
+        raise ExperimentError("report trains nothing and draws fresh results only: "
+                              "train, add_runs and legacy do not apply")
+    blocks, rows, groups = make_report(Path(cfg.jobs), cfg.budget, int(cfg.reps))
+    write_csv(out / "results.csv", [{k: v for k, v in r.items() if k != "_curve"}
+                                    for r in rows] or [{"key": ""}])
+    text = f"# Results from `{cfg.jobs}` (budget `{cfg.budget}`)\n\n" + "\n".join(
+        f"## {name}\n\n{body}" for name, body in blocks.items())
+    write_markdown(out / "summary.md", text)
+    if cfg.figures:
+        Path(cfg.figures).mkdir(parents=True, exist_ok=True)
+        plot_curves(groups, Path(cfg.figures) / "results_curves.png")
+    if cfg.docs:
+        from emfac.trainer import atomic_write
+
+        for md in sorted(Path(cfg.docs).glob("*.md")):
+            old = md.read_text()
+            new = fill_blocks(old, blocks)
+            if new != old:
+                atomic_write(md, new)
+                print(f"updated {md}")

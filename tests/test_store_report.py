@@ -1,0 +1,101 @@
+"""The results report: the docs' tables are the store's, stale results are not drawn, a
+setting is named from what its configuration changes, the statistics are rliable's."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from emfac.experiments import ExperimentError
+from emfac.experiments.runner import training_config
+from emfac.experiments.store_report import Stats, fill_blocks, make_report, read_store, setting_of
+
+ROOT = Path(__file__).resolve().parents[1]
+STORE = ROOT / "results" / "jobs"
+LOCAL = ("eval.every_frames=40960", "trainer.total_frames=393216")
+
+
+def test_the_docs_tables_are_regenerated_from_the_store_byte_for_byte():
+    blocks, rows, _ = make_report(STORE)
+    assert rows, "the committed store has fresh results"
+    filled = []
+    for md in sorted((ROOT / "docs").glob("*.md")):
+        text = md.read_text()
+        if "<!-- report:" in text:
+            filled.append(md.name)
+        assert fill_blocks(text, blocks) == text, (
+            f"docs/{md.name} differs from the store: run `emfac experiment report "
+            f"jobs=results/jobs`")
+    assert "results.md" in filled
+    results = (ROOT / "docs" / "results.md").read_text()
+    for name in ("defaults", "levers", "ablation", "store"):
+        assert f"<!-- report:{name} -->" in results
+
+
+def _copy(names, store):
+    store.mkdir()
+    for name in names:
+        shutil.copy(STORE / name, store / name)
+
+
+def test_a_result_edited_by_hand_is_stale_and_not_drawn(tmp_path):
+    fresh = sorted(p.name for p in STORE.glob("planner_5v5-s0-c*.json"))
+    assert len(fresh) >= 2
+    _copy(fresh[:2], tmp_path / "store")
+    edited = tmp_path / "store" / fresh[0]
+    result = json.loads(edited.read_text())
+    result["config"]["eval.episodes"] = 32
+    edited.write_text(json.dumps(result))
+    kept, stale, _ = read_store(tmp_path / "store")
+    assert [r["key"] for r in kept] == [fresh[1][:-5]]
+    assert len(stale) == 1 and stale[0].startswith(fresh[0][:-5]) and "eval.episodes" in stale[0]
+    blocks, rows, _ = make_report(tmp_path / "store", reps=50)
+    assert "1 stale" in blocks["store"] and len(rows) == 1
+
+
+def _setting(*extra, recipe="itd3_5v5", seed=0):
+    overrides = (*LOCAL, f"seed={seed}", *extra)
+    return setting_of({"recipe": recipe, "seed": seed, "overrides": list(overrides),
+                       "config": training_config(recipe, overrides)})
+
+
+def test_a_setting_is_named_by_what_it_changes_not_by_how_it_is_spelt():
+    assert _setting() == ("local", "default")
+    assert _setting("env.kwargs.obs_turn_rate=true") == ("local", "default")  # the default
+    assert _setting("algo.mask_done_agents=true")[1] == "mask_done"
+    assert _setting("env.kwargs.obs_turn_rate=true", "algo.mask_done_agents=true")[1] \
+        == "mask_done"
+    assert _setting("env.kwargs.obs_turn_rate=false", "algo.mask_done_agents=true")[1] \
+        == "paper_obs+mask_done"
+    assert _setting("trainer.total_frames=786432")[1] == "length_x2"
+    assert _setting("trainer.gamma=0.95")[1] == "trainer.gamma=0.95"
+    assert _setting("algo.planner_memory=false", "env.kwargs.obs_turn_rate=false",
+                    recipe="planner_obs_5v5")[1] == "paper_obs+memoryless"
+
+
+def test_the_statistics_are_the_interquartile_mean_and_the_probability_of_improvement():
+    stats = Stats(reps=200)
+    v = [0.9, 0.1, 0.3, 0.2]
+    point, (lo, hi) = stats.iqm("x", v)
+    assert point == pytest.approx(np.mean(sorted(v)[1:3]))  # the middle half of four
+    assert min(v) <= lo <= point <= hi <= max(v)
+    np.random.seed(1)
+    first = stats.iqm("x", v)
+    np.random.seed(2)  # rliable draws from numpy's global generator: the report seeds it
+    assert stats.iqm("x", v) == first
+    p, ci = stats.improvement("x>y", [0.8, 0.9, 0.85], [0.1, 0.2, 0.3])
+    assert p == 1.0 and ci == (1.0, 1.0)
+    # by hand: P(X > Y) over the nine pairs, ties counting half
+    x, y = [0.5, 0.7, 0.2], [0.6, 0.1, 0.2]
+    by_hand = np.mean([(a > b) + 0.5 * (a == b) for a in x for b in y])
+    assert stats.improvement("x>y", x, y)[0] == pytest.approx(by_hand)
+    assert stats.improvement("x>y", [0.5], y) is None
+
+
+def test_an_unknown_block_is_an_error_and_a_missing_store_is_said():
+    with pytest.raises(ExperimentError, match="unknown report block 'nope'"):
+        fill_blocks("<!-- report:nope -->\nx\n<!-- /report:nope -->\n", {"store": ""})
+    with pytest.raises(ExperimentError, match="no job store"):
+        make_report(Path("/nonexistent/store"))
