@@ -47,7 +47,11 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("run_dir")
     e.add_argument("overrides", nargs="*", default=[],
                    help="key=value (eval.episodes=100, ...)")
-    sub.add_parser("recipes", help="list every recipe")
+    r = sub.add_parser("recipes", help="list every recipe, or show one's configuration")
+    r.add_argument("--show", metavar="RECIPE",
+                   help="print RECIPE's resolved configuration, one key per line, marking "
+                        "the keys that paper=true sets and the paper's value")
+    r.add_argument("overrides", nargs="*", default=[], help="key=value (with --show)")
     m = sub.add_parser("summary", help="mean and spread of summary.json over run dirs")
     m.add_argument("run_dirs", nargs="+")
     m.add_argument("--eval", action="store_true", help="read eval_summary.json instead")
@@ -131,9 +135,14 @@ def cmd_eval(args) -> int:
 
 
 def cmd_recipes(args) -> int:
-    from emfac.recipes import list_recipes
+    from emfac.recipes import list_recipes, show_recipe
 
-    print("\n".join(list_recipes()))
+    if args.show:
+        print(show_recipe(args.show, args.overrides))
+    elif args.overrides:
+        raise RecipeError("recipes: overrides go with --show RECIPE")
+    else:
+        print("\n".join(list_recipes()))
     return 0
 
 

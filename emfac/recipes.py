@@ -172,9 +172,38 @@ def parse_overrides(overrides: Sequence[str], recipe: str) -> DictConfig:
         raise RecipeError(f"recipe {recipe!r}: bad override: {e}") from None
 
 
+PAPER_SWITCH = "paper"
+
+
+def _paper_switch(overrides: Sequence[str], algo: str, recipe: str) -> list[str]:
+    """``overrides`` with ``paper=true`` replaced by :func:`paper_overrides` (placed first, so
+    a key given beside it still wins) and ``paper=false`` dropped."""
+    out = []
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key != PAPER_SWITCH:
+            out.append(o)
+            continue
+        if value.lower() not in ("true", "false"):
+            raise RecipeError(f"recipe {recipe!r}: paper must be true or false, got {value!r}")
+        if value.lower() == "true":
+            out = [*paper_overrides(algo), *out]
+    return out
+
+
 def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
+    """The configuration of recipe ``name`` under ``key=value`` ``overrides``.
+
+    ``paper=true`` among them applies the paper's settings (:func:`paper_overrides`): the
+    paper's hyperparameter table, HARL's defaults where the table is silent.
+
+    >>> cfg = compose("itd3_5v5", ["paper=true"])
+    >>> cfg.trainer.tau, cfg.env.kwargs.obs_turn_rate, compose("itd3_5v5").trainer.tau
+    (0.005, False, 0.05)
+    """
     algo, scale = split_name(name)
     recipe = f"{algo}_{scale}"
+    overrides = _paper_switch(overrides, algo, recipe)
     root = recipes_dir()
     cfg = _load(root / "base.yaml", recipe)
     OmegaConf.set_struct(cfg, True)
@@ -190,6 +219,42 @@ def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
         cfg = _merge(cfg, {"env": {"n_defenders": int(scale.split("v")[0])}}, recipe, scale)
     cfg.recipe = recipe
     return apply_overrides(cfg, overrides)
+
+
+def show_recipe(name: str, overrides: Sequence[str] = ()) -> str:
+    """``name``'s resolved configuration, one ``key: value`` line per key, with
+    ``# paper=true: <value>`` after each key that ``paper=true`` would set to another value
+    (``# paper=true`` alone where the value already is the paper's).
+
+    >>> print(show_recipe("itd3_5v5").splitlines()[0])
+    recipe: itd3_5v5
+    >>> [line for line in show_recipe("itd3_5v5").splitlines() if line.startswith("trainer.tau")]
+    ['trainer.tau: 0.05  # paper=true: 0.005']
+    """
+    import yaml
+
+    def flat(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict) and v:
+                yield from flat(v, f"{prefix}{k}.")
+            else:
+                yield f"{prefix}{k}", v
+
+    algo, _ = split_name(name)
+    cfg = dict(flat(OmegaConf.to_container(compose(name, overrides), resolve=True)))
+    paper = dict(flat(OmegaConf.to_container(compose(name, [*overrides, "paper=true"]),
+                                             resolve=True)))
+    keys = {o.split("=", 1)[0] for o in paper_overrides(algo)}
+    lines = []
+    for key, value in cfg.items():
+        text = f"{key}: {yaml.safe_dump(value, default_flow_style=True).strip()}"
+        text = text.removesuffix("\n...").removesuffix(" ...")
+        if key in keys:
+            mark = yaml.safe_dump(paper[key], default_flow_style=True).strip()
+            mark = mark.removesuffix("\n...").removesuffix(" ...")
+            text += "  # paper=true" + ("" if paper[key] == value else f": {mark}")
+        lines.append(text)
+    return "\n".join(lines)
 
 
 def _merge_env_file(cfg: DictConfig, path: Path, recipe: str) -> DictConfig:

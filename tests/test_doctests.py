@@ -5,7 +5,8 @@ import importlib
 import pytest
 
 MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
-           "emfac.losses.imitation", "emfac.extras"]
+           "emfac.losses.imitation", "emfac.extras", "emfac.recipes",
+           "emfac.experiments.store_report"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -45,6 +45,36 @@ def test_paper_hyperparameters_are_one_override_away(algo):
         assert cfg.algo.loss == ("td3_team" if algo == "hatd3" else "ddpg_team")
 
 
+@pytest.mark.parametrize("algo", ["itd3", "hatd3", "emfac"])
+def test_paper_switch_is_exactly_the_paper_overrides(algo):
+    from emfac.experiments.runner import training_config
+    from emfac.recipes import paper_overrides
+
+    recipe = f"{algo}_20v20"
+    spelt = OmegaConf.to_container(compose(recipe, list(paper_overrides(algo))))
+    assert OmegaConf.to_container(compose(recipe, ["paper=true"])) == spelt
+    assert OmegaConf.to_container(compose(recipe, ["paper=false"])) == \
+        OmegaConf.to_container(compose(recipe))
+    # a key beside the switch wins over the paper's value; the job store sees one job
+    assert compose(recipe, ["paper=true", "trainer.tau=0.02"]).trainer.tau == 0.02
+    assert training_config(recipe, ["paper=true"]) == \
+        training_config(recipe, list(paper_overrides(algo)))
+    with pytest.raises(RecipeError, match="paper must be true or false"):
+        compose(recipe, ["paper=yes"])
+
+
+def test_cli_recipes_show_marks_what_paper_true_sets(capsys):
+    from emfac.recipes import paper_overrides
+
+    assert main(["recipes", "--show", "hatd3_20v20"]) == 0
+    lines = dict(line.split(": ", 1) for line in capsys.readouterr().out.splitlines())
+    marked = {k for k, v in lines.items() if "# paper=true" in v}
+    assert marked == {o.split("=")[0] for o in paper_overrides("hatd3")}
+    assert lines["trainer.tau"] == "0.05  # paper=true: 0.005"
+    assert lines["env.n_defenders"] == "20"
+    assert main(["recipes", "seed=1"]) == 2
+
+
 def test_overrides_apply():
     cfg = compose("matd3_10v10", ["seed=3", "trainer.total_frames=20000", "env.n_defenders=7"])
     assert (cfg.seed, cfg.trainer.total_frames, cfg.env.n_defenders) == (3, 20000, 7)

@@ -10,7 +10,14 @@ import pytest
 
 from emfac.experiments import ExperimentError
 from emfac.experiments.runner import training_config
-from emfac.experiments.store_report import Stats, fill_blocks, make_report, read_store, setting_of
+from emfac.experiments.store_report import (
+    Stats,
+    doc_files,
+    fill_blocks,
+    make_report,
+    read_store,
+    setting_of,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 STORE = ROOT / "results" / "jobs"
@@ -21,14 +28,14 @@ def test_the_docs_tables_are_regenerated_from_the_store_byte_for_byte():
     blocks, rows, _ = make_report(STORE)
     assert rows, "the committed store has fresh results"
     filled = []
-    for md in sorted((ROOT / "docs").glob("*.md")):
+    for md in doc_files(ROOT / "docs"):
         text = md.read_text()
         if "<!-- report:" in text:
             filled.append(md.name)
         assert fill_blocks(text, blocks) == text, (
-            f"docs/{md.name} differs from the store: run `emfac experiment report "
+            f"{md.name} differs from the store: run `emfac experiment report "
             f"jobs=results/jobs`")
-    assert "results.md" in filled
+    assert "results.md" in filled and "README.md" in filled
     results = (ROOT / "docs" / "results.md").read_text()
     for name in ("defaults", "levers", "ablation", "store"):
         assert f"<!-- report:{name} -->" in results

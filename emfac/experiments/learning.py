@@ -392,6 +392,9 @@ LEVERS = {
     "turn_rate_mask": ("env.kwargs.obs_turn_rate=true", "algo.mask_done_agents=true"),
     "batch_512": ("trainer.batch_size=512",),
     "updates_x2": ("trainer.updates_per_batch=128",),
+    # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
+    # than d_safe per step): the success and collision rates stay the measures
+    "collision_x10": ("env.kwargs.reward_collision=-0.3",),
 }
 _LENGTHS = {"length_x2": 2, "length_x4": 4}  # the budget's frames times this
 _CONTROL_COLS = [f"success_{c}_mean" for c in

@@ -7,7 +7,8 @@ legacy results are listed, never drawn), names each result's setting from its ov
 ``LEVERS`` it is, or its overrides), and writes:
 
 - ``<out>/summary.md`` with every table, ``<out>/results.csv`` with one row per result;
-- the generated blocks of the Markdown files under ``docs``: the lines between
+- the generated blocks of the Markdown files under ``docs`` and of the README beside it: the
+  lines between
   ``<!-- report:<block> -->`` and ``<!-- /report:<block> -->`` (the rest of a file is prose
   and stays as it is);
 - the figures under ``figures``.
@@ -385,6 +386,22 @@ def ablation_block(groups, stats, budget, scale=20) -> str:
             + "\n" + _table(["the paper's ordering", "P(holds) [95% CI]", "here"], orders))
 
 
+def headline_block(groups, stats, budget, scale=5) -> str:
+    """One line per algorithm at 5v5: the README's summary."""
+    lines = []
+    for algo in ("planner", "emfac", "itd3", "rule_based"):
+        rs = groups.get((scale, algo, "default"))
+        if rs:
+            what = ("3 seeds" if len(rs) == 3 else f"{len(rs)} runs") if algo not in SCRIPTED \
+                else "scripted"
+            lines.append(f"- {_label(algo)}: success {_mean_std(_succ(rs))} ({what}), "
+                         f"collisions {np.mean([r['collision_rate'] for r in rs]):.4f}")
+    b = BUDGETS[budget]
+    frames = f"{b['frames']:,}".replace(",", " ")
+    return (f"At {scale}v{scale}, the `{budget}` budget ({frames} frames per run):\n\n"
+            + "\n".join(lines) + "\n")
+
+
 def store_block(fresh, stale, legacy, store) -> str:
     return (f"The store holds {len(fresh)} fresh results, {len(stale)} stale and "
             f"{len(legacy)} legacy (neither is drawn).\n"
@@ -449,6 +466,7 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
     stats = Stats(reps)
     blocks = {
         "store": store_block(fresh, stale, legacy, store),
+        "headline": headline_block(groups, stats, budget),
         "defaults": defaults_block(groups, stats, budget),
         "by_type": by_type_block(groups),
         "levers": levers_block(groups, stats, budget),
@@ -456,6 +474,13 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
         "ablation": ablation_block(groups, stats, budget),
     }
     return blocks, rows, groups
+
+
+def doc_files(docs: Path) -> list[Path]:
+    """The Markdown files whose blocks the report fills: ``docs/*.md`` and the README beside
+    the docs folder."""
+    readme = docs.resolve().parent / "README.md"
+    return sorted(docs.glob("*.md")) + ([readme] if readme.exists() else [])
 
 
 @experiment("report", {"docs": "docs", "figures": "docs/figures", "reps": 1000})
@@ -478,7 +503,7 @@ def report(cfg, out: Path) -> None:
     if cfg.docs:
         from emfac.trainer import atomic_write
 
-        for md in sorted(Path(cfg.docs).glob("*.md")):
+        for md in doc_files(Path(cfg.docs)):
             old = md.read_text()
             new = fill_blocks(old, blocks)
             if new != old:
