@@ -80,6 +80,7 @@ CRITIC_INPUTS = Registry("critic input builder", {
     "global": "emfac.modules.critic_inputs:global_state_joint_action",
     "global_obs": "emfac.modules.critic_inputs:global_state_joint_obs",
     "agent_global": "emfac.modules.critic_inputs:agent_global_state",
+    "local_state": "emfac.modules.critic_inputs:local_obs_action_state",
     "mtmf": "emfac.modules.mean_field:make_mean_field_builder",
     "mtmf_attention": "emfac.modules.mean_field:make_attention_builder",
     "emfac": "emfac.modules.emfac_critic_inputs:emfac_input",

@@ -6,7 +6,7 @@ import pytest
 
 MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
            "emfac.losses.imitation", "emfac.extras", "emfac.recipes",
-           "emfac.experiments.store_report"]
+           "emfac.experiments.store_report", "emfac.modules.critic_inputs"]
 
 
 @pytest.mark.parametrize("name", MODULES)

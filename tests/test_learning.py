@@ -160,3 +160,22 @@ def test_action_penalty_adds_the_mean_squared_action(recipe):
     a = plain.actor(td.clone()).get(ACTION)
     expected = plain.loss.actor_loss(td.clone()) + 0.5 * a.pow(2).mean()
     torch.testing.assert_close(penal.loss.actor_loss(td.clone()), expected)
+
+
+def test_the_asymmetric_critic_reads_the_state_and_trains_an_independent_learner(tmp_path):
+    """``local_state``: row i is [o_i, a_i, s]; the actor's input is unchanged, and ITD3
+    trains through it (the replay keeps ``"state"``)."""
+    torch.manual_seed(0)
+    trainer = _trainer("itd3_3v3", ["algo.critic_input=local_state"])
+    td = _batch(trainer)
+    obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
+    want = torch.stack([torch.cat([obs[:, i], act[:, i], state], -1) for i in range(3)], 1)
+    builder = trainer.qvalue[0]
+    torch.testing.assert_close(builder.build(td), want)
+    assert builder.out_dim == want.shape[-1]
+    assert "state" not in trainer.actor.in_keys
+    from emfac.trainer import start_run
+
+    run = start_run(compose("itd3_3v3", TINY + ["trainer.num_threads=1", f"run.root={tmp_path}",
+                                               "algo.critic_input=local_state"]))
+    assert run.train()["updates"] > 0

@@ -395,6 +395,9 @@ LEVERS = {
     # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
     # than d_safe per step): the success and collision rates stay the measures
     "collision_x10": ("env.kwargs.reward_collision=-0.3",),
+    # an asymmetric critic: the own observation and action and the simulator's state (the
+    # attackers' velocities among it); the actor reads what it read
+    "asymmetric_critic": ("algo.critic_input=local_state",),
 }
 _LENGTHS = {"length_x2": 2, "length_x4": 4}  # the budget's frames times this
 _CONTROL_COLS = [f"success_{c}_mean" for c in

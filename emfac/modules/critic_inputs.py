@@ -11,6 +11,7 @@ EMFAC builders live in ``mean_field`` and ``emfac_critic_inputs``.
 | `global` | global ``"state"``, joint action        | state_dim + n * act_dim |
 | `global_obs` | ``"state"``, every observation, joint action | state_dim + n * (obs_dim + act_dim) |
 | `agent_global` | own obs and action, ``"state"``, the others' actions | obs_dim + state_dim + n * act_dim |
+| `local_state` | own obs and action, ``"state"`` (an asymmetric critic) | obs_dim + act_dim + state_dim |
 """
 from __future__ import annotations
 
@@ -139,6 +140,35 @@ class AgentGlobalState(CriticInputBuilder):
         return torch.cat([obs, action, s, rest], -1)
 
 
+class LocalObsActionState(CriticInputBuilder):
+    """An independent learner's asymmetric critic: ``[o_i, a_i, s]``.
+
+    The actor still reads only o_i; the critic also reads the simulator's ``"state"`` (every
+    defender's and attacker's position and velocity), which training may use and deployment
+    never needs (centralised training, decentralised execution). No other agent's action
+    enters, so the learner stays independent. Shape: ``(*B, n, obs_dim + act_dim +
+    state_dim)``.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> b = LocalObsActionState({"obs_dim": 4, "action_dim": 2, "state_dim": 6, "n_agents": 3})
+    >>> td = TensorDict({OBS: torch.zeros(5, 3, 4), ACTION: torch.zeros(5, 3, 2),
+    ...                  "state": torch.ones(5, 6)}, batch_size=[5])
+    >>> b(td).get(CRITIC_INPUT).shape, b.out_dim
+    (torch.Size([5, 3, 12]), 12)
+    """
+
+    def __init__(self, info: dict):
+        super().__init__()
+        self.in_keys = [OBS, ACTION, "state"]
+        self.out_dim = info["obs_dim"] + info["action_dim"] + info["state_dim"]
+
+    def build(self, td):
+        obs, state = td.get(OBS), td.get("state")
+        s = state.unsqueeze(-2).expand(*obs.shape[:-1], state.shape[-1])
+        return torch.cat([obs, td.get(ACTION), s], -1)
+
+
 # the CRITIC_INPUTS factories (emfac.registry): (info, cfg) -> builder
 def local_obs_action(info: dict, cfg=None) -> LocalObsAction:
     return LocalObsAction(info)
@@ -154,3 +184,7 @@ def global_state_joint_obs(info: dict, cfg=None) -> GlobalStateJointObs:
 
 def agent_global_state(info: dict, cfg=None) -> AgentGlobalState:
     return AgentGlobalState(info)
+
+
+def local_obs_action_state(info: dict, cfg=None) -> LocalObsActionState:
+    return LocalObsActionState(info)
