@@ -506,19 +506,23 @@ class PerimeterDefenseEnv(EnvBase):
     def _pair_features(self) -> dict[str, torch.Tensor]:
         """Every defender's view of the others: (E, n, n - 1), the others in index order.
 
-        ``distance``, ``pitch`` and ``yaw`` relative to the viewer's heading, and ``live``,
-        whether the other is still flying. The coordinate differences are cut to the
-        off-diagonal before the trigonometry, which is most of the step's work (bench: 2
-        atan2 and 2 hypot per ordered pair).
+        ``distance``, and ``live``, whether the other is still flying; the offsets ``x``,
+        ``y``, ``z`` and ``horizontal`` from which :meth:`_pair_angles` gives the bearings.
+        The coordinate differences are cut to the off-diagonal before the trigonometry, which
+        is most of the step's work (bench: 2 atan2 and 2 hypot per ordered pair); the
+        collisions need the distances every simulation step, the observation the angles only
+        once per action (``action_repeat`` steps).
         """
         x, y, z = (_off_diagonal(c.unsqueeze(1) - c.unsqueeze(2)) for c in self.d_pos.unbind(-1))
         horizontal = torch.hypot(x, y)
-        return {
-            "distance": torch.hypot(horizontal, z),
-            "yaw": wrap_angle(torch.atan2(y, x) - self.d_yaw.unsqueeze(-1)),
-            "pitch": torch.atan2(z, horizontal) - self.d_pitch.unsqueeze(-1),
-            "live": self._others_of(~self.d_done),
-        }
+        return {"distance": torch.hypot(horizontal, z), "x": x, "y": y, "z": z,
+                "horizontal": horizontal, "live": self._others_of(~self.d_done)}
+
+    def _pair_angles(self, pair: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(pitch, yaw)`` of the others relative to the viewer's heading, (E, n, n - 1)."""
+        yaw = wrap_angle(torch.atan2(pair["y"], pair["x"]) - self.d_yaw.unsqueeze(-1))
+        pitch = torch.atan2(pair["z"], pair["horizontal"]) - self.d_pitch.unsqueeze(-1)
+        return pitch, yaw
 
     def _others_of(self, flag: torch.Tensor) -> torch.Tensor:
         """(E, n) per-defender flags -> (E, n, n - 1): row i holds the others' flags."""
@@ -536,8 +540,8 @@ class PerimeterDefenseEnv(EnvBase):
         own[..., 8] = self.d_type / (N_TYPES - 1)
         if n > 1:
             others = obs[..., L["others"]].unflatten(-1, (n - 1, OTHER_DIM))
-            for k, name in enumerate(("distance", "pitch", "yaw")):
-                others[..., k] = pair[name]
+            for k, value in enumerate((pair["distance"], *self._pair_angles(pair))):
+                others[..., k] = value
             if self.d_done.any():
                 gone = self._others_of(self.d_done)  # status now, after this step's outcomes
                 for k, fill in enumerate((self.cfg.obs_far_distance, 0.0, 0.0)):
@@ -615,11 +619,11 @@ class PerimeterDefenseEnv(EnvBase):
         def r(x):  # (E,) -> (*B, 1)
             return x.reshape(*B, 1).clone()
 
-        obs = self._observation(pair)
-        if self._sensing:
-            obs = self._sense(obs, reset_idx)
+        obs = self._observation(pair)  # a new tensor: no copy needed
+        if self._sensing:  # the delay line's, written in place later
+            obs = self._sense(obs, reset_idx).clone()
         group = {
-            "observation": g(obs),
+            "observation": obs.reshape(*B, n, obs.shape[-1]),
             "dynamics_type": g(self.d_type),
             "turn_rate": g(self.d_rate),
             "breach_point": g(self._gather_attackers(self.a_breach)),
