@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from omegaconf import OmegaConf
 
-from emfac.recipes import RecipeError
+from emfac.errors import RecipeError
 
 _ENV_CLASS: Callable | None = None
 _RULE_BASED: Callable | None = None

@@ -7,15 +7,11 @@ from __future__ import annotations
 
 import importlib
 
-from emfac.recipes import RecipeError
+from emfac.errors import MissingExtra
 
 # the pyproject.toml extra that brings each optional top-level module
 EXTRAS = {"onnx": "deploy", "onnxruntime": "deploy", "plotly": "deploy", "ray": "ray",
           "mpe2": "envs", "vmas": "envs", "rliable": "stats"}
-
-
-class MissingExtra(RecipeError):
-    """An optional dependency is not installed (the CLI prints the one line, exit code 2)."""
 
 
 def require(module: str, purpose: str):

@@ -22,6 +22,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from emfac.envs import ENVS
+from emfac.errors import RecipeError
+
 SCALE_RE = re.compile(r"^(\d+)v(\d+)(?:_([a-z]+))?$")
 DEFAULT_SCALE = "5v5"
 
@@ -48,10 +51,6 @@ PAPER_ALGO_OVERRIDES = {
 def paper_overrides(algo: str) -> tuple[str, ...]:
     """The overrides that give ``algo``'s recipe the paper's settings back."""
     return PAPER_OVERRIDES + PAPER_ALGO_OVERRIDES.get(algo, ())
-
-
-class RecipeError(ValueError):
-    """Bad recipe name, key or value; the CLI turns it into exit code 2."""
 
 
 def recipes_dir() -> Path:
@@ -305,8 +304,6 @@ def validate(cfg: DictConfig) -> None:
     need(0 < t.tau <= 1, f"trainer.tau must be in (0, 1], got {t.tau}")
     need(isinstance(cfg.seed, int), f"seed must be an integer, got {cfg.seed!r}")
     need(cfg.algo.policy_delay >= 1, "algo.policy_delay must be >= 1")
-    from emfac.envs import ENVS  # torch-free; imported here, as emfac.envs imports this module
-
     need(cfg.env.name in ENVS,
          f"unknown env.name {cfg.env.name!r}; known: {', '.join(ENVS)}")
     need(cfg.env.name == "perimeter_defense" or cfg.env.task,

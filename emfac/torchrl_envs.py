@@ -39,7 +39,7 @@ from torchrl.envs import (
     UnsqueezeTransform,
 )
 
-from emfac.recipes import RecipeError
+from emfac.errors import RecipeError
 
 GROUP = "defenders"
 

@@ -26,9 +26,9 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
 
 from emfac.envs import env_entry, env_info, make_env
+from emfac.errors import CheckpointError, CheckpointMismatch, RecipeError
 from emfac.evaluate import evaluate, outcome_keys
 from emfac.modules.critics import make_qvalue
-from emfac.recipes import RecipeError
 from emfac.registry import ACTOR_UPDATES, ACTORS, AUX_LOSSES, LOSSES
 from emfac.replay import ObsOnceReplay
 
@@ -57,14 +57,6 @@ def atomic_torch_save(obj, path: Path, keep: Path | None = None) -> None:
     if keep is not None and path.exists():
         os.replace(path, keep)
     os.replace(tmp, path)
-
-
-class CheckpointError(RecipeError):
-    """No usable checkpoint is left (missing, truncated or garbage files); exit code 2."""
-
-
-class CheckpointMismatch(CheckpointError, RuntimeError):
-    """A checkpoint saved by another recipe or version: its tensors do not fit."""
 
 
 class Interrupted(Exception):
