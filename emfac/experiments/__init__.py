@@ -32,33 +32,16 @@ differ, trained again.
 from __future__ import annotations
 
 import ast
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
 from omegaconf import OmegaConf
 
-from emfac.registry import Registry
+from .registry import BUDGETS, COMMON, EXPERIMENTS, ExperimentError, experiment
 
-EXPERIMENTS = Registry("experiment")
-BUDGETS = ("smoke", "local", "paper")
-COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "jobs": None,
-          "seed": 0, "train": True, "add_runs": None, "legacy": False}
-
-
-class ExperimentError(ValueError):
-    pass
-
-
-def experiment(name: str, defaults: dict | None = None) -> Callable:
-    """Register ``fn(cfg, out: Path) -> None`` under ``name`` with its config ``defaults``."""
-
-    def deco(fn):
-        fn.defaults = {**COMMON, **(defaults or {})}
-        EXPERIMENTS.register(name)(fn)
-        return fn
-
-    return deco
+__all__ = ["BUDGETS", "COMMON", "EXPERIMENTS", "ExperimentError", "experiment",
+           "list_experiments", "make_config", "run_experiment"]
 
 
 def make_config(name: str, overrides: Sequence[str] = ()):

@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from . import ExperimentError, experiment
 from .learning import BUDGETS
+from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 
 GROUP = "defenders"

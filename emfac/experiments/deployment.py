@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ExperimentError, experiment
 from .learning import _run, job, missing_note
+from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 
 # what each budget plays: scales, training seeds (the runs of the learning experiments'

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ExperimentError, experiment
+from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 from .runner import Job, add_runs, config_difference, lookup, make_job, run_jobs
 

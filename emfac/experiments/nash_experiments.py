@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import experiment
+from .registry import experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 
 SAMPLES = {"smoke": 32, "local": 1000, "paper": 5000}

@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ExperimentError, experiment
 from .learning import ABLATION_ALGOS, BUDGETS, LEVERS, OBSERVATIONS, PAPER_ALGOS
+from .registry import ExperimentError, experiment
 from .report import pyplot, save_png, write_csv, write_markdown
 from .runner import _differences, training_config
 
