@@ -38,7 +38,7 @@ With ``detach_mean_action`` (default), ma_i carries no gradient to the neighbour
 """
 from __future__ import annotations
 
-from functools import partial
+from functools import cache, partial
 
 import torch
 from omegaconf import OmegaConf
@@ -61,24 +61,33 @@ from emfac.modules.high_level_action import (
 )
 from emfac.recipes import base_defaults
 
-# algo.emfac.* keys and their defaults (the paper's table where it has a value)
-# algo.emfac.* of recipes/base.yaml (the paper's values where it gives them, each commented
-# there); read from that file so the defaults live in one place
-DEFAULTS = base_defaults("algo.emfac")
+
+@cache
+def defaults() -> dict:
+    """``algo.emfac.*`` of recipes/base.yaml (the paper's values where it gives them, each
+    commented there): read from that file so the defaults live in one place, on first use so
+    that importing this module reads no recipe."""
+    return base_defaults("algo.emfac")
+
+
+def __getattr__(name: str):
+    if name == "DEFAULTS":  # the name these defaults had when they were read at import
+        return defaults()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def emfac_config(cfg) -> dict:
-    """``DEFAULTS`` updated with ``cfg.algo.emfac`` (when the recipe has that section)."""
-    out = dict(DEFAULTS)
+    """:func:`defaults` updated with ``cfg.algo.emfac`` (when the recipe has that section)."""
+    out = dict(defaults())
     if cfg is None:
         return out
     sec = OmegaConf.select(cfg, "algo.emfac", default=None) if OmegaConf.is_config(cfg) else (
         cfg.get("algo", {}).get("emfac") if isinstance(cfg, dict) else None)
     if sec is not None:
         sec = OmegaConf.to_container(sec, resolve=True) if OmegaConf.is_config(sec) else dict(sec)
-        unknown = set(sec) - set(DEFAULTS)
+        unknown = set(sec) - set(out)
         if unknown:
-            raise KeyError(f"unknown algo.emfac keys {sorted(unknown)}; known: {sorted(DEFAULTS)}")
+            raise KeyError(f"unknown algo.emfac keys {sorted(unknown)}; known: {sorted(out)}")
         out.update(sec)
     return out
 
@@ -102,8 +111,8 @@ class EMFACComponents(nn.Module):
     def __init__(self, n_agents: int, obs_dim: int, action_dim: int = 2, layout: dict | None = None,
                  far_distance: float = 5.0, **options):
         super().__init__()
-        o = dict(DEFAULTS)
-        unknown = set(options) - set(DEFAULTS)
+        o = dict(defaults())
+        unknown = set(options) - set(o)
         if unknown:
             raise KeyError(f"unknown EMFAC options {sorted(unknown)}")
         o.update(options)
@@ -257,10 +266,10 @@ emfac_wo_att_a_input = partial(make_builder, "emfac_wo_att_a")
 emfac_wo_att_as_input = partial(make_builder, "emfac_wo_att_as")
 
 __all__ = [
-    "DEFAULTS",
     "VARIANTS",
     "EMFACComponents",
     "EMFACCriticInput",
+    "defaults",
     "emfac_config",
     "make_builder",
 ]

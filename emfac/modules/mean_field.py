@@ -24,6 +24,8 @@ others' mean action given).
 """
 from __future__ import annotations
 
+from functools import cache
+
 import torch
 from omegaconf import OmegaConf
 
@@ -32,22 +34,32 @@ from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import N_TYPES, Neighbourhood, gather_others, types_from_obs
 from emfac.recipes import base_defaults
 
-# algo.mean_field.* of recipes/base.yaml, read from there (one place for the defaults)
-DEFAULTS = base_defaults("algo.mean_field")
+
+@cache
+def defaults() -> dict:
+    """``algo.mean_field.*`` of recipes/base.yaml (one place for the defaults), read on first
+    use so that importing this module reads no recipe."""
+    return base_defaults("algo.mean_field")
+
+
+def __getattr__(name: str):
+    if name == "DEFAULTS":  # the name these defaults had when they were read at import
+        return defaults()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def mean_field_config(cfg) -> dict:
-    out = dict(DEFAULTS)
+    out = dict(defaults())
     if cfg is None:
         return out
     sec = OmegaConf.select(cfg, "algo.mean_field", default=None) if OmegaConf.is_config(cfg) \
         else None
     if sec is not None:
         sec = OmegaConf.to_container(sec, resolve=True)
-        unknown = set(sec) - set(DEFAULTS)
+        unknown = set(sec) - set(out)
         if unknown:
             raise KeyError(f"unknown algo.mean_field keys {sorted(unknown)}; "
-                           f"known: {sorted(DEFAULTS)}")
+                           f"known: {sorted(out)}")
         out.update(sec)
     return out
 
@@ -186,6 +198,6 @@ def attention_representation(trainer):
 
 
 __all__ = [
-    "DEFAULTS", "AttentionMultiTypeMeanFieldInput", "MultiTypeMeanFieldInput",
-    "attention_representation", "mean_field_config", "type_mean_actions",
+    "AttentionMultiTypeMeanFieldInput", "MultiTypeMeanFieldInput",
+    "attention_representation", "defaults", "mean_field_config", "type_mean_actions",
 ]
