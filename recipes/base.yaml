@@ -73,7 +73,7 @@ algo:
     huber_delta: 1.0
     cache_frozen_attention: true  # once frozen, the replay stores f_att's top-k per frame
   mean_field:          # mtmfac, emfac_wo_emf (docs/algorithms.md)
-    n_types: 16
+    n_types: 16        # perimeter_defense.dynamics.N_TYPES, the game's (checked when built)
     detach_mean_action: true
     neighbour_radius: null
 

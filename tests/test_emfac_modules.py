@@ -467,6 +467,19 @@ def test_encoder_type_embedding_and_config_errors():
     assert emfac_config(None)["high_action_dim"] == 4
 
 
+def test_the_mean_field_counts_the_games_types():
+    from omegaconf import OmegaConf
+    from perimeter_defense.dynamics import N_TYPES
+
+    from emfac.modules.high_level_action import N_TYPES as emfac_types
+    from emfac.modules.mean_field import mean_field_config
+    from emfac.modules.mlp import TypeOneHot
+
+    assert emfac_types == TypeOneHot(8).n_types == mean_field_config(None)["n_types"] == N_TYPES
+    with pytest.raises(ValueError, match="N_TYPES"):
+        mean_field_config(OmegaConf.create({"algo": {"mean_field": {"n_types": 8}}}))
+
+
 # -- docs/plugins.md --------------------------------------------------------------------------
 def test_plugins_snippet_runs(capsys):
     text = (ROOT / "docs" / "plugins.md").read_text()

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from perimeter_defense.dynamics import N_TYPES
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
@@ -77,7 +78,6 @@ MEAN_HIGH_ACTION = _KEYS.mean_high_action
 NEXT_OBS_PRED = _KEYS.next_observation_pred
 NEIGHBOUR_MASK = _KEYS.neighbour_mask
 
-N_TYPES = 16
 SELF_DIM = 9
 OTHER_DIM = 3  # this game's other-agent block: distance, relative pitch, relative yaw
 TYPE_INDEX = 8  # own type / 15 in the self block
@@ -322,7 +322,7 @@ class HighLevelActionEncoder(TensorDictModuleBase):
     Args:
         action_dim: raw action size (2).
         high_action_dim: h (the paper: 4).
-        n_types: number of dynamics types (16).
+        n_types: number of dynamics types (the game's ``N_TYPES``, 16).
         hidden: MLP hidden sizes.
         type_encoding: ``"onehot"`` (default) or ``"embedding"`` (a learnt ``embed_dim`` vector).
         in_keys: ``[action, dynamics_type]``; out_keys: ``[high_action]``; by default under
@@ -442,7 +442,7 @@ def n_kept(rate: float, n_candidates: int, min_keep: int = 1) -> int:
 
 __all__ = [
     "ACTION", "DEFAULT_GROUP", "DYNAMICS_TYPE", "HIGH_ACTION", "MEAN_HIGH_ACTION",
-    "NEIGHBOUR_MASK", "NEXT_OBS_PRED", "OBS", "BlockNorm", "GroupKeys", "HighLevelActionEncoder",
+    "NEIGHBOUR_MASK", "NEXT_OBS_PRED", "N_TYPES", "OBS", "BlockNorm", "GroupKeys", "HighLevelActionEncoder",
     "MeanHighLevelAction", "Neighbourhood", "StateDecoder", "default_layout", "gather_others",
     "make_mlp", "mean_over_neighbours", "n_kept", "others_index", "types_from_obs",
 ]

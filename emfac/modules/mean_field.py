@@ -50,8 +50,6 @@ def __getattr__(name: str):
 
 def mean_field_config(cfg) -> dict:
     out = dict(defaults())
-    if cfg is None:
-        return out
     sec = OmegaConf.select(cfg, "algo.mean_field", default=None) if OmegaConf.is_config(cfg) \
         else None
     if sec is not None:
@@ -61,6 +59,10 @@ def mean_field_config(cfg) -> dict:
             raise KeyError(f"unknown algo.mean_field keys {sorted(unknown)}; "
                            f"known: {sorted(out)}")
         out.update(sec)
+    # the observation holds type / (N_TYPES - 1): another count would read the types wrongly
+    if out["n_types"] != N_TYPES:
+        raise ValueError(f"algo.mean_field.n_types must be the game's N_TYPES ({N_TYPES}), "
+                         f"got {out['n_types']!r}")
     return out
 
 

@@ -66,10 +66,16 @@ class TypeOneHot(nn.Module):
     """Appends the one-hot of the dynamics type, read back from the input feature
     ``index`` (``type / (n_types - 1)``, the observation's encoding): ``(..., d)`` ->
     ``(..., d + n_types)``. A comparison, not ``one_hot``, so it runs under ``vmap`` and
-    exports to ONNX."""
+    exports to ONNX. ``n_types``: the game's ``N_TYPES`` (16) by default."""
 
-    def __init__(self, index: int, n_types: int = 16):
+    def __init__(self, index: int, n_types: int | None = None):
         super().__init__()
+        if n_types is None:
+            # imported here: the game (and torchrl with it) loads only for a network that
+            # reads its types, not with every MLP
+            from perimeter_defense.dynamics import N_TYPES
+
+            n_types = N_TYPES
         self.index, self.n_types = int(index), int(n_types)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from .dynamics import N_TYPES
+
 
 @dataclass
 class GameConfig:
@@ -186,11 +188,11 @@ class GameConfig:
         if self.dynamics_types is not None:
             types = tuple(self.dynamics_types)
             if len(types) not in (1, n_defenders) or any(
-                not (0 <= int(t) < 16) for t in types
+                not (0 <= int(t) < N_TYPES) for t in types
             ):
                 raise ValueError(
                     f"dynamics_types must hold 1 or n_defenders={n_defenders} integers in "
-                    f"0..15, got {self.dynamics_types!r}"
+                    f"0..{N_TYPES - 1}, got {self.dynamics_types!r}"
                 )
 
     @classmethod
