@@ -53,9 +53,11 @@ from emfac.modules.attention import (
 )
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import (
+    FAR_DISTANCE,
     HighLevelActionEncoder,
     Neighbourhood,
     StateDecoder,
+    env_far_distance,
     others_index,
     types_from_obs,
 )
@@ -100,16 +102,11 @@ def _choice(options: dict, key: str, choices: tuple[str, ...]) -> str:
     return options[key]
 
 
-def _far_distance(info: dict) -> float:
-    env = info.get("env")
-    return float(getattr(getattr(env, "cfg", None), "obs_far_distance", 5.0))
-
-
 class EMFACComponents(nn.Module):
     """E_a, D_s, f_att, D_R and the neighbourhood of one run (shared by builder and loss)."""
 
     def __init__(self, n_agents: int, obs_dim: int, action_dim: int = 2, layout: dict | None = None,
-                 far_distance: float = 5.0, **options):
+                 far_distance: float = FAR_DISTANCE, **options):
         super().__init__()
         o = dict(defaults())
         unknown = set(options) - set(o)
@@ -137,7 +134,7 @@ class EMFACComponents(nn.Module):
     def from_info(cls, info: dict, cfg=None) -> EMFACComponents:
         o = emfac_config(cfg)
         return cls(info["n_agents"], info["obs_dim"], info["action_dim"], info.get("obs_layout"),
-                   _far_distance(info), **o)
+                   env_far_distance(info), **o)
 
     @staticmethod
     def get_or_create(info: dict, cfg=None) -> EMFACComponents:

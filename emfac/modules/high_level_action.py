@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from perimeter_defense.config import GameConfig
 from perimeter_defense.dynamics import N_TYPES
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
@@ -81,6 +82,14 @@ NEIGHBOUR_MASK = _KEYS.neighbour_mask
 SELF_DIM = 9
 OTHER_DIM = 3  # this game's other-agent block: distance, relative pitch, relative yaw
 TYPE_INDEX = 8  # own type / 15 in the self block
+FAR_DISTANCE = GameConfig.obs_far_distance  # the distance of a gone defender's block
+
+
+def env_far_distance(info: dict) -> float:
+    """The distance at which ``info["env"]`` shows a gone agent (its ``cfg.obs_far_distance``),
+    the game's default where the info has no such environment."""
+    env = info.get("env")
+    return float(getattr(getattr(env, "cfg", None), "obs_far_distance", FAR_DISTANCE))
 
 
 def default_layout(n: int) -> dict:
@@ -192,7 +201,7 @@ class Neighbourhood:
 
     def __init__(self, n_agents: int, layout=None, other_dim: int = OTHER_DIM, *,
                  distance: int | Callable[[torch.Tensor], torch.Tensor] | None = 0,
-                 radius: float | None = None, far_distance: float | None = 5.0,
+                 radius: float | None = None, far_distance: float | None = FAR_DISTANCE,
                  mask_key=None, group: str = DEFAULT_GROUP):
         if isinstance(other_dim, bool) or not isinstance(other_dim, int) or other_dim < 1:
             raise TypeError(f"other_dim must be a positive int, got {other_dim!r}")
@@ -441,8 +450,9 @@ def n_kept(rate: float, n_candidates: int, min_keep: int = 1) -> int:
 
 
 __all__ = [
-    "ACTION", "DEFAULT_GROUP", "DYNAMICS_TYPE", "HIGH_ACTION", "MEAN_HIGH_ACTION",
-    "NEIGHBOUR_MASK", "NEXT_OBS_PRED", "N_TYPES", "OBS", "BlockNorm", "GroupKeys", "HighLevelActionEncoder",
-    "MeanHighLevelAction", "Neighbourhood", "StateDecoder", "default_layout", "gather_others",
+    "ACTION", "DEFAULT_GROUP", "DYNAMICS_TYPE", "FAR_DISTANCE", "HIGH_ACTION", "MEAN_HIGH_ACTION",
+    "NEIGHBOUR_MASK", "NEXT_OBS_PRED", "N_TYPES", "OBS", "BlockNorm", "GroupKeys",
+    "HighLevelActionEncoder", "MeanHighLevelAction", "Neighbourhood", "StateDecoder",
+    "default_layout", "env_far_distance", "gather_others",
     "make_mlp", "mean_over_neighbours", "n_kept", "others_index", "types_from_obs",
 ]

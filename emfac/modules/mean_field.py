@@ -31,7 +31,14 @@ from omegaconf import OmegaConf
 
 from emfac.modules.attention import _SharedRef
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
-from emfac.modules.high_level_action import N_TYPES, Neighbourhood, gather_others, types_from_obs
+from emfac.modules.high_level_action import (
+    FAR_DISTANCE,
+    N_TYPES,
+    Neighbourhood,
+    env_far_distance,
+    gather_others,
+    types_from_obs,
+)
 from emfac.recipes import base_defaults
 
 
@@ -98,16 +105,11 @@ def type_mean_actions(action: torch.Tensor, types: torch.Tensor,
     return num / safe.unsqueeze(-1), mass
 
 
-def _far_distance(info: dict) -> float:
-    env = info.get("env")
-    return float(getattr(getattr(env, "cfg", None), "obs_far_distance", 5.0))
-
-
 class MultiTypeMeanFieldInput(CriticInputBuilder):
     """MTMFAC: ``[o_i, a_i, (ma_i^t, presence_i^t)_t]``, ``out_dim = o + d + T (d + 1)``."""
 
     def __init__(self, n_agents: int, obs_dim: int, action_dim: int = 2,
-                 layout: dict | None = None, far_distance: float = 5.0,
+                 layout: dict | None = None, far_distance: float = FAR_DISTANCE,
                  n_types: int = N_TYPES, detach_mean_action: bool = True,
                  neighbour_radius: float | None = None):
         super().__init__()
@@ -121,7 +123,7 @@ class MultiTypeMeanFieldInput(CriticInputBuilder):
     def from_info(cls, info: dict, cfg=None):
         o = mean_field_config(cfg)
         return cls(info["n_agents"], info["obs_dim"], info["action_dim"], info.get("obs_layout"),
-                   _far_distance(info), o["n_types"], o["detach_mean_action"],
+                   env_far_distance(info), o["n_types"], o["detach_mean_action"],
                    o["neighbour_radius"])
 
     def types(self, obs):
