@@ -15,8 +15,10 @@ env:
   num_envs: 64         # parallel games in one batched PerimeterDefenseEnv
   kwargs:              # passed to PerimeterDefenseEnv(**kwargs); open (not struct); an
                        # envs/<env>.yaml replaces them with its own (the task's arguments)
-    action_repeat: 4   # each action held for 4 steps of dt (decisions at 5 Hz); paper: 1
-                       # (docs/learning.md: the velocity types learn only with it)
+    action_repeat: 4   # each action held for 4 steps of dt (decisions at 5 Hz); paper: 1,
+                       # which GameConfig.action_repeat keeps as the game's own default; 4 is
+                       # the learners' measured setting (docs/learning.md: the velocity types
+                       # learn only with it)
     obs_turn_rate: true  # the own turn rate (a gyro's reading) in the observation; paper:
                          # false (docs/references.md: without it the acceleration types are lost)
 
@@ -81,7 +83,8 @@ trainer:
   total_frames: 200000
   frames_per_batch: 1024     # frames collected between two rounds of updates
   updates_per_batch: 64      # gradient updates per collected batch (1 per 16 frames)
-  init_random_frames: 20480  # uniform random actions first; paper (HARL): 10000 steps x agents
+  init_random_frames: 20480  # uniform random actions first; paper: 2560 (PAPER_OVERRIDES,
+                             # with learning_starts)
   learning_starts: 20480     # no update before the buffer holds this many frames (about two
                              # games per environment: captures and ends are in the buffer)
   batch_size: 256

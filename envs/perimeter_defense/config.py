@@ -98,7 +98,9 @@ class GameConfig:
     action_repeat: int = 1
     """Simulation steps (of ``dt``) per environment step: the defenders' action is held for
     this many steps and their rewards summed (``max_steps`` still counts simulation steps).
-    1 is the paper's game; more widens the action's effect on the return (docs/learning.md)."""
+    1 is the paper's game; more widens the action's effect on the return (docs/learning.md).
+    The recipes set 4 (``env.kwargs.action_repeat`` in recipes/base.yaml, the learners'
+    measured setting); the game's own default stays the paper's 1."""
     action_drop_rate: float = 0.0
     """Probability, per defender and environment step (one decision, action_repeat simulation
     steps), that the control step is dropped: the previous applied action (zero at the start
