@@ -6,7 +6,8 @@ import pytest
 
 MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
            "emfac.losses.imitation", "emfac.extras", "emfac.recipes",
-           "emfac.experiments.store_report", "emfac.modules.critic_inputs"]
+           "emfac.experiments.store_report", "emfac.modules.critic_inputs",
+           "emfac.modules.attention", "emfac.modules.high_level_action"]
 
 
 @pytest.mark.parametrize("name", MODULES)

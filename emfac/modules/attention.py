@@ -86,6 +86,17 @@ class AgentAttention(TensorDictModuleBase):
 
     ``scores(obs)`` ``(*B, n, n-1)`` (raw), ``dense_weights(obs)`` (masked softmax over the
     neighbours: what the reward decoder is trained on).
+
+    Five defenders in this game's layout (``obs_dim`` 24), a batch of 8:
+
+    >>> from tensordict import TensorDict
+    >>> att = AgentAttention(Neighbourhood(5), obs_dim=24)
+    >>> td = att(TensorDict({("defenders", "observation"): torch.rand(8, 5, 24)}, [8]))
+    >>> td["defenders", "attention_scores"].shape, td["defenders", "neighbour_mask"].dtype
+    (torch.Size([8, 5, 4]), torch.bool)
+    >>> w = att.dense_weights(td["defenders", "observation"])
+    >>> w.shape, torch.allclose(w.sum(-1), torch.ones(8, 5))
+    (torch.Size([8, 5, 4]), True)
     """
 
     def __init__(self, neighbourhood: Neighbourhood, obs_dim: int,
@@ -146,6 +157,16 @@ class TopKAttention(TensorDictModuleBase):
 
     in_keys: ``[attention_scores, neighbour_mask]`` (only the scores: every other agent may
     be kept); out_keys: ``[attention_weights]``; by default under ``group``.
+
+    Rate 0.5 of 4 others keeps 2 per agent, whose weights sum to 1:
+
+    >>> from tensordict import TensorDict
+    >>> td = TensorDict({("defenders", "attention_scores"): torch.randn(8, 5, 4),
+    ...                  ("defenders", "neighbour_mask"): torch.ones(8, 5, 4, dtype=torch.bool)},
+    ...                 [8])
+    >>> w = TopKAttention(rate=0.5)(td)["defenders", "attention_weights"]
+    >>> w.shape, (w > 0).sum(-1).unique().tolist(), torch.allclose(w.sum(-1), torch.ones(8, 5))
+    (torch.Size([8, 5, 4]), [2], True)
     """
 
     def __init__(self, rate: float = 0.3, min_keep: int = 1, in_keys=None, out_keys=None,

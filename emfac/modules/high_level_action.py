@@ -197,6 +197,17 @@ class Neighbourhood:
             (:class:`GroupKeys`).
 
     ``mode`` is ``"distance"``, ``"mask_key"`` or ``"all"``.
+
+    Three defenders in this game's layout (self 9, two blocks of 3, target 3): agent 0's
+    second other is at the far distance (gone), so it is not a neighbour:
+
+    >>> nb = Neighbourhood(3)
+    >>> obs = torch.zeros(4, 3, 18)
+    >>> obs[..., 9], obs[..., 12] = 1.0, FAR_DISTANCE  # the distances of the two blocks
+    >>> nb.blocks(obs).shape, nb.own(obs).shape
+    (torch.Size([4, 3, 2, 3]), torch.Size([4, 3, 12]))
+    >>> nb.mask(obs).shape, nb.mask(obs)[0, 0].tolist()
+    (torch.Size([4, 3, 2]), [True, False])
     """
 
     def __init__(self, n_agents: int, layout=None, other_dim: int = OTHER_DIM, *,
@@ -336,6 +347,13 @@ class HighLevelActionEncoder(TensorDictModuleBase):
         type_encoding: ``"onehot"`` (default) or ``"embedding"`` (a learnt ``embed_dim`` vector).
         in_keys: ``[action, dynamics_type]``; out_keys: ``[high_action]``; by default under
             ``group`` (:class:`GroupKeys`).
+
+    >>> from tensordict import TensorDict
+    >>> enc = HighLevelActionEncoder(action_dim=2, high_action_dim=4, hidden=(32,))
+    >>> td = TensorDict({("defenders", "action"): torch.rand(8, 5, 2) * 2 - 1,
+    ...                  ("defenders", "dynamics_type"): torch.randint(0, N_TYPES, (8, 5))}, [8])
+    >>> enc(td)["defenders", "high_action"].shape
+    torch.Size([8, 5, 4])
     """
 
     def __init__(self, action_dim: int = 2, high_action_dim: int = 4, n_types: int = N_TYPES,
