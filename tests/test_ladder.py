@@ -28,3 +28,17 @@ def test_itd3_learns_the_rate_rung():
     summary = start_run(cfg).train()
     assert summary["updates"] >= 2000
     assert summary["success_rate"] >= untrained + 0.2, (summary["success_rate"], untrained)
+
+
+def test_the_peer_benchmark_writes_its_table_into_its_docs_block(tmp_path):
+    from benchmarks.peers import table, write_docs
+
+    row = {"side": "x", "seed": 0, "steps": 100, "updates": 50, "wall_s": 10.0,
+           "episodes": 2, "return_mean": -150.4, "return_std": 3.2}
+    text = table([row])
+    assert "| x | 0 | 100 | 50 | 10 | 10.0 | 5.0 | -150 ± 3 |" in text
+    doc = tmp_path / "performance.md"
+    doc.write_text("a\n<!-- peers:pendulum_sb3 -->\nold\n<!-- /peers:pendulum_sb3 -->\nb\n")
+    write_docs(text, doc)
+    assert doc.read_text() == ("a\n<!-- peers:pendulum_sb3 -->\n" + text
+                               + "<!-- /peers:pendulum_sb3 -->\nb\n")
