@@ -49,12 +49,16 @@ def tiny(cmd: str, run_dir: str | None) -> str | None:
     """The command at a tiny budget, placeholders filled; None: not run here."""
     if cmd.startswith("make test"):
         return None  # it is this suite
+    if cmd.startswith("python -m benchmarks.peers"):
+        return None  # installs a peer's venv from PyPI; test_ladder checks its table
     cmd = cmd.replace("<algo>_<n>v<n>", RECIPE)
     if "<run-id>" in cmd or "<run-dir>" in cmd:
         assert run_dir, f"{cmd!r} needs a run, and no README command before it made one"
         cmd = re.sub(r"runs/<recipe>/<run-id>|<run-dir>", run_dir, cmd)
     if cmd.startswith("make train"):
         return _with_args(cmd, TINY)
+    if cmd.startswith("emfac train ") and "--resume" not in cmd:
+        return f"{cmd} {TINY}"  # after paper=true: the budget's keys win
     if cmd.startswith("make eval"):
         return _with_args(cmd, "eval.episodes=4")
     if cmd.startswith("emfac eval"):
@@ -63,6 +67,8 @@ def tiny(cmd: str, run_dir: str | None) -> str | None:
         return f"{cmd} --games 4"
     if cmd.startswith("make bench"):
         return _with_args(cmd, "--only env --batches 1")
+    if cmd.startswith("emfac experiment report"):
+        return f"{cmd} docs=null figures=null"  # the checkout's docs stay as committed
     if "experiment" in cmd and "--list" not in cmd:
         cmd = cmd.replace("budget=local", "budget=smoke").replace("budget=paper", "budget=smoke")
         if "main_results" in cmd or "rates" in cmd or "runtime" in cmd:
@@ -122,6 +128,9 @@ def test_every_readme_command_works_after_the_set_up(tmp_path):
 
 
 def test_tiny_keeps_the_command_and_only_shrinks_it():
+    assert tiny("emfac train emfac_20v20 paper=true", None) == \
+        f"emfac train emfac_20v20 paper=true {TINY}"
+    assert tiny("python -m benchmarks.peers", None) is None
     assert tiny('make train RECIPE=<algo>_<n>v<n> ARGS="seed=3"', None).startswith(
         f'make train RECIPE={RECIPE} ARGS="seed=3 trainer.total_frames=1024')
     assert tiny("emfac eval runs/<recipe>/<run-id> eval.episodes=100", "runs/a/b") == (
