@@ -232,28 +232,37 @@ def show_recipe(name: str, overrides: Sequence[str] = ()) -> str:
     """
     import yaml
 
-    def flat(d, prefix=""):
-        for k, v in d.items():
-            if isinstance(v, dict) and v:
-                yield from flat(v, f"{prefix}{k}.")
-            else:
-                yield f"{prefix}{k}", v
+    def shown(value) -> str:  # one YAML flow scalar or list, without the document end
+        return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix(
+            "\n...").removesuffix(" ...")
 
     algo, _ = split_name(name)
-    cfg = dict(flat(OmegaConf.to_container(compose(name, overrides), resolve=True)))
-    paper = dict(flat(OmegaConf.to_container(compose(name, [*overrides, "paper=true"]),
-                                             resolve=True)))
+    cfg = flatten(OmegaConf.to_container(compose(name, overrides), resolve=True))
+    paper = flatten(OmegaConf.to_container(compose(name, [*overrides, "paper=true"]),
+                                           resolve=True))
     keys = {o.split("=", 1)[0] for o in paper_overrides(algo)}
     lines = []
     for key, value in cfg.items():
-        text = f"{key}: {yaml.safe_dump(value, default_flow_style=True).strip()}"
-        text = text.removesuffix("\n...").removesuffix(" ...")
+        text = f"{key}: {shown(value)}"
         if key in keys:
-            mark = yaml.safe_dump(paper[key], default_flow_style=True).strip()
-            mark = mark.removesuffix("\n...").removesuffix(" ...")
-            text += "  # paper=true" + ("" if paper[key] == value else f": {mark}")
+            text += "  # paper=true" + ("" if paper[key] == value else f": {shown(paper[key])}")
         lines.append(text)
     return "\n".join(lines)
+
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    """A nested configuration as ``{"dotted.key": value}``; an empty section stays a value.
+
+    >>> flatten({"a": {"b": 1, "c": {}}, "d": [2]})
+    {'a.b': 1, 'a.c': {}, 'd': [2]}
+    """
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _merge_env_file(cfg: DictConfig, path: Path, recipe: str) -> DictConfig:

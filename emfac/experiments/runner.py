@@ -27,6 +27,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from emfac.recipes import flatten
+
 # the running experiment's name (set by run_experiment): the progress bar's label
 experiment_name: contextvars.ContextVar[str | None] = contextvars.ContextVar(
     "experiment_name", default=None)
@@ -68,7 +70,7 @@ def _training_config(recipe: str, overrides: tuple) -> dict:
 
     from emfac.recipes import compose
 
-    flat = _flat(OmegaConf.to_container(compose(recipe, list(overrides)), resolve=True))
+    flat = flatten(OmegaConf.to_container(compose(recipe, list(overrides)), resolve=True))
     return _trained(flat)
 
 
@@ -180,19 +182,9 @@ def provenance() -> dict:
 _PLACE_KEYS = ("run.", "trainer.progress", "checkpoint.save_buffer", "trainer.num_threads")
 
 
-def _flat(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v:
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def config_difference(job: Job, run_cfg: dict) -> dict:
     """``{key: (job's value, run's value)}`` over the keys that change what a run trains."""
-    return _differences(training_config(job.recipe, job.overrides), _trained(_flat(run_cfg)))
+    return _differences(training_config(job.recipe, job.overrides), _trained(flatten(run_cfg)))
 
 
 def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
@@ -238,7 +230,7 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
         target = store_dir / f"{job.key}.json"
         if not target.exists():
             summary["run_dir"] = str(run_dir.resolve())
-            config = _trained(_flat(run_cfg))
+            config = _trained(flatten(run_cfg))
             prov = {**provenance(), "added_from": "add_runs (trained by hand; the code "
                     "version is the one that stored it)"}
             atomic_write(target, json.dumps(_result(summary, job, config, prov, store_dir))
@@ -322,7 +314,7 @@ def _adopt(result: dict, job: Job, store_dir: Path, want: dict, source: Path) ->
 
     # the run as the project reads it back: keys added since default as they did then
     run_cfg = OmegaConf.to_container(load_run_config(run_dir), resolve=True)
-    have = _trained(_flat(run_cfg))
+    have = _trained(flatten(run_cfg))
     if _differences(want, have):
         return None
     prov = {"adopted": "a legacy result; its configuration is its run folder's config.yaml, "
