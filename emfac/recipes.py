@@ -14,6 +14,7 @@ key and the recipe. A scale with no file of its own (``7v7``) is built from the 
 """
 from __future__ import annotations
 
+import functools
 import os
 import re
 from collections.abc import Sequence
@@ -61,12 +62,20 @@ def recipes_dir() -> Path:
 
 
 def base_defaults(section: str) -> dict:
-    """One section of ``base.yaml`` (``"algo.emfac"``) as a plain dict: the one place the
-    defaults live, for code that builds a module without a recipe."""
-    cfg = OmegaConf.select(OmegaConf.load(recipes_dir() / "base.yaml"), section)
+    """One section of ``base.yaml`` (``"algo.emfac"``) as a plain dict (a new one each call):
+    the one place the defaults live, for code that builds a module without a recipe. The file
+    is read once per recipes folder, when first asked, not when a module is imported."""
+    cfg = OmegaConf.select(_base_yaml(recipes_dir() / "base.yaml"), section)
     if cfg is None:
         raise KeyError(f"base.yaml has no section {section!r}")
     return OmegaConf.to_container(cfg, resolve=True)
+
+
+@functools.cache
+def _base_yaml(path: Path) -> DictConfig:
+    cfg = OmegaConf.load(path)
+    OmegaConf.set_readonly(cfg, True)  # shared by every caller
+    return cfg
 
 
 def algorithms() -> list[str]:

@@ -38,7 +38,7 @@ With ``detach_mean_action`` (default), ma_i carries no gradient to the neighbour
 """
 from __future__ import annotations
 
-from functools import cache, partial
+from functools import partial
 
 import torch
 from omegaconf import OmegaConf
@@ -64,23 +64,10 @@ from emfac.modules.high_level_action import (
 from emfac.recipes import base_defaults
 
 
-@cache
-def defaults() -> dict:
-    """``algo.emfac.*`` of recipes/base.yaml (the paper's values where it gives them, each
-    commented there): read from that file so the defaults live in one place, on first use so
-    that importing this module reads no recipe."""
-    return base_defaults("algo.emfac")
-
-
-def __getattr__(name: str):
-    if name == "DEFAULTS":  # the name these defaults had when they were read at import
-        return defaults()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def emfac_config(cfg) -> dict:
-    """:func:`defaults` updated with ``cfg.algo.emfac`` (when the recipe has that section)."""
-    out = dict(defaults())
+    """recipes/base.yaml's ``algo.emfac`` updated with ``cfg.algo.emfac`` (when the recipe
+    has that section)."""
+    out = base_defaults("algo.emfac")
     if cfg is None:
         return out
     sec = OmegaConf.select(cfg, "algo.emfac", default=None) if OmegaConf.is_config(cfg) else (
@@ -108,7 +95,7 @@ class EMFACComponents(nn.Module):
     def __init__(self, n_agents: int, obs_dim: int, action_dim: int = 2, layout: dict | None = None,
                  far_distance: float = FAR_DISTANCE, **options):
         super().__init__()
-        o = dict(defaults())
+        o = base_defaults("algo.emfac")
         unknown = set(options) - set(o)
         if unknown:
             raise KeyError(f"unknown EMFAC options {sorted(unknown)}")
@@ -266,7 +253,6 @@ __all__ = [
     "VARIANTS",
     "EMFACComponents",
     "EMFACCriticInput",
-    "defaults",
     "emfac_config",
     "make_builder",
 ]

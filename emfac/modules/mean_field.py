@@ -24,8 +24,6 @@ others' mean action given).
 """
 from __future__ import annotations
 
-from functools import cache
-
 import torch
 from omegaconf import OmegaConf
 
@@ -42,21 +40,8 @@ from emfac.modules.high_level_action import (
 from emfac.recipes import base_defaults
 
 
-@cache
-def defaults() -> dict:
-    """``algo.mean_field.*`` of recipes/base.yaml (one place for the defaults), read on first
-    use so that importing this module reads no recipe."""
-    return base_defaults("algo.mean_field")
-
-
-def __getattr__(name: str):
-    if name == "DEFAULTS":  # the name these defaults had when they were read at import
-        return defaults()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def mean_field_config(cfg) -> dict:
-    out = dict(defaults())
+    out = base_defaults("algo.mean_field")
     sec = OmegaConf.select(cfg, "algo.mean_field", default=None) if OmegaConf.is_config(cfg) \
         else None
     if sec is not None:
@@ -203,5 +188,5 @@ def attention_representation(trainer):
 
 __all__ = [
     "AttentionMultiTypeMeanFieldInput", "MultiTypeMeanFieldInput",
-    "attention_representation", "defaults", "mean_field_config", "type_mean_actions",
+    "attention_representation", "mean_field_config", "type_mean_actions",
 ]
