@@ -50,12 +50,17 @@ def available(algos):
     return [a for a in algos if a in have]
 
 
+def budget_overrides(budget: str) -> tuple[str, ...]:
+    """What every job of ``budget`` starts with: its overrides and its length."""
+    b = BUDGETS[budget]
+    return (*b["overrides"], f"trainer.total_frames={b['frames']}")
+
+
 def job(algo, scale, seed, budget, extra=(), tag=None) -> Job:
     """The job of one grid point, keyed by its resolved configuration; its legacy key is the
     hash of the override spelling that results stored before configurations were recorded
     were kept under."""
-    b = BUDGETS[budget]
-    overrides = (*b["overrides"], f"trainer.total_frames={b['frames']}", f"seed={seed}", *extra)
+    overrides = (*budget_overrides(budget), f"seed={seed}", *extra)
     digest = hashlib.sha1(" ".join(overrides).encode()).hexdigest()[:8]
     recipe = f"{algo}_{scale}v{scale}"
     return make_job(recipe, seed, overrides,

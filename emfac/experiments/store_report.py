@@ -38,13 +38,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .learning import ABLATION_ALGOS, BUDGETS, LEVERS, OBSERVATIONS, PAPER_ALGOS
+from .learning import (
+    ABLATION_ALGOS,
+    BUDGETS,
+    LEVERS,
+    OBSERVATIONS,
+    PAPER_ALGOS,
+    budget_overrides,
+)
 from .registry import ExperimentError, experiment
-from .report import pyplot, save_png, write_csv, write_markdown
+from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
 from .runner import _differences, training_config
 
 SCALES = (5, 10, 20)
 REFERENCES = ("planner", "planner_obs", "dagger")  # above the learners; rule_based below
+LEARNERS = [a for a in PAPER_ALGOS if a != "rule_based"] + [
+    a for a in ABLATION_ALGOS if a not in PAPER_ALGOS]
 SCRIPTED = ("planner", "planner_obs", "rule_based")  # deterministic on the fixed games
 CONTROLS = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
 # names for override groups that are not learning levers (the planners' options)
@@ -99,16 +108,18 @@ def read_store(store: Path) -> tuple[list[dict], list[str], list[str]]:
 
 
 def _split_recipe(recipe: str) -> tuple[str, int | None]:
-    algo, _, scale = recipe.rpartition("_")
-    n = scale.split("v")[0]
-    return (algo, int(n)) if n.isdigit() else (recipe, None)
+    """``(algorithm, defenders per side)``; None for a recipe of another environment."""
+    from emfac.recipes import SCALE_RE, split_name
+
+    algo, scale = split_name(recipe)
+    m = SCALE_RE.match(scale)
+    return algo, int(m.group(1)) if m else None
 
 
 def _budget(overrides: tuple[str, ...]) -> tuple[str | None, tuple[str, ...]]:
     """The budget whose overrides a job's start with, and the overrides after them."""
     for name in sorted(BUDGETS, key=lambda b: -len(BUDGETS[b]["overrides"])):
-        b = BUDGETS[name]
-        head = (*b["overrides"], f"trainer.total_frames={b['frames']}")
+        head = budget_overrides(name)
         if overrides[:len(head)] == head:
             rest = overrides[len(head):]
             return name, tuple(o for o in rest if not o.startswith("seed="))
@@ -130,16 +141,19 @@ def setting_of(result: dict) -> tuple[str | None, str]:
     budget, extra = _budget(tuple(result.get("overrides") or ()))
     if budget is None:
         return None, " ".join(extra)
-    b = BUDGETS[budget]
-    base = training_config(result["recipe"], (*b["overrides"],
-                                              f"trainer.total_frames={b['frames']}",
+    frames = BUDGETS[budget]["frames"]
+    base = training_config(result["recipe"], (*budget_overrides(budget),
                                               f"seed={result['seed']}"))
     if not _differences(base, result["config"]):
         return budget, "default"
-    # what the default already is says nothing (obs_turn_rate=true)
-    extra = [o for o in extra if base.get(_value(o)[0], object()) != _value(o)[1]]
+
+    def changes(o: str) -> bool:  # what the default already is says nothing (turn rate)
+        key, value = _value(o)
+        return base.get(key, object()) != value
+
+    extra = [o for o in extra if changes(o)]
     order = [*LEVERS, *NAMED]
-    groups = {name: [o for o in group if base.get(_value(o)[0], object()) != _value(o)[1]]
+    groups = {name: [o for o in group if changes(o)]
               for name, group in {**LEVERS, **NAMED}.items()}
     names = []
     # the largest group first; of equal groups the first listed (turn_rate_mask, spelt at
@@ -150,8 +164,8 @@ def setting_of(result: dict) -> tuple[str | None, str]:
             extra = [o for o in extra if o not in group]
     for o in list(extra):
         key, v = _value(o)
-        if key == "trainer.total_frames" and isinstance(v, int) and v % b["frames"] == 0:
-            names.append(f"length_x{v // b['frames']}")
+        if key == "trainer.total_frames" and isinstance(v, int) and v % frames == 0:
+            names.append(f"length_x{v // frames}")
             extra.remove(o)
     names.sort(key=lambda n: order.index(n) if n in order else len(order))
     return budget, "+".join([*names, *extra])
@@ -248,18 +262,15 @@ def _p_cell(p) -> str:
 
 
 def _table(header, lines) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(map(str, line)) + " |" for line in lines]
-    return "\n".join(out) + "\n"
+    """The rows (lists of cells, already formatted) under ``header``."""
+    return markdown_table([dict(zip(header, line)) for line in lines], list(header))
 
 
 def _order(algo: str) -> tuple:
-    learners = [a for a in PAPER_ALGOS if a != "rule_based"]
-    learners += [a for a in ABLATION_ALGOS if a not in learners]
     if algo in REFERENCES:
         return (0, REFERENCES.index(algo))
-    if algo in learners:
-        return (1, learners.index(algo))
+    if algo in LEARNERS:
+        return (1, LEARNERS.index(algo))
     return (3, 0) if algo == "rule_based" else (2, algo)
 
 
@@ -402,7 +413,7 @@ def headline_block(groups, stats, budget, scale=5) -> str:
             + "\n".join(lines) + "\n")
 
 
-def store_block(fresh, stale, legacy, store) -> str:
+def store_block(fresh, stale, legacy) -> str:
     return (f"The store holds {len(fresh)} fresh results, {len(stale)} stale and "
             f"{len(legacy)} legacy (neither is drawn).\n"
             + (("\nStale (the keys that differ from what the job resolves to): "
@@ -457,7 +468,8 @@ def plot_curves(groups, path: Path) -> None:
 # --- the command ------------------------------------------------------------------------------
 
 def make_report(store: Path, budget: str = "local", reps: int = 1000):
-    """``(blocks, rows)``: every generated block's Markdown and one row per fresh result."""
+    """``(blocks, rows, groups)``: every generated block's Markdown, one row per fresh
+    result, and the rows of the budget grouped by ``(scale, algorithm, setting)``."""
     if not Path(store).is_dir():
         raise ExperimentError(f"no job store at {store}")
     fresh, stale, legacy = read_store(Path(store))
@@ -465,7 +477,7 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
     groups = _groups(rows, budget)
     stats = Stats(reps)
     blocks = {
-        "store": store_block(fresh, stale, legacy, store),
+        "store": store_block(fresh, stale, legacy),
         "headline": headline_block(groups, stats, budget),
         "defaults": defaults_block(groups, stats, budget),
         "by_type": by_type_block(groups),
