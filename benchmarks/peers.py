@@ -21,7 +21,6 @@ import json
 import logging
 import os
 import platform
-import re
 import subprocess
 import sys
 import tempfile
@@ -131,11 +130,12 @@ def table(rows: list[dict]) -> str:
 
 def write_docs(text: str, path: Path = ROOT / "docs" / "performance.md",
                name: str = "pendulum_sb3") -> None:
+    from emfac.experiments.store_report import fill_blocks
+
     doc = path.read_text()
-    pattern = re.compile(rf"(<!-- peers:{name} -->\n).*?(<!-- /peers:{name} -->)", re.DOTALL)
-    if not pattern.search(doc):
+    if f"<!-- peers:{name} -->" not in doc:
         raise SystemExit(f"{path} has no <!-- peers:{name} --> block")
-    path.write_text(pattern.sub(lambda m: m.group(1) + text + m.group(2), doc))
+    path.write_text(fill_blocks(doc, {name: text}, prefix="peers"))
 
 
 def main(argv=None) -> list[dict]:

@@ -70,21 +70,21 @@ PAPER_ORDERINGS = (("emfac", "emfac_wo_att_a"), ("emfac", "emfac_wo_emf"),
                    ("emfac", "emfac_wo_att_s"), ("emfac", "emfac_wo_att_as"),
                    ("emfac_wo_att_a", "emfac_wo_att_s"), ("emfac_wo_att_s", "emfac_wo_att_as"),
                    ("emfac_wo_emf", "mtmfac"))
-BLOCK = re.compile(r"(<!-- report:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /report:(?P=name) -->)",
-                   re.DOTALL)
-
-
-def fill_blocks(text: str, blocks: dict[str, str]) -> str:
-    """``text`` with the body of every ``report:<name>`` block replaced by ``blocks[name]``;
-    a block the report does not make is an error (a misspelt name would silently stay old)."""
+def fill_blocks(text: str, blocks: dict[str, str], prefix: str = "report") -> str:
+    """``text`` with the body of every ``<prefix>:<name>`` block (the lines between
+    ``<!-- <prefix>:<name> -->`` and ``<!-- /<prefix>:<name> -->``) replaced by
+    ``blocks[name]``; a block not in ``blocks`` is an error (a misspelt name would silently
+    stay old)."""
+    pattern = re.compile(rf"(<!-- {prefix}:(?P<name>[\w-]+) -->\n)(?P<body>.*?)"
+                         rf"(<!-- /{prefix}:(?P=name) -->)", re.DOTALL)
 
     def body(m):
         name = m.group("name")
         if name not in blocks:
-            raise ExperimentError(f"unknown report block {name!r}; known: {sorted(blocks)}")
+            raise ExperimentError(f"unknown {prefix} block {name!r}; known: {sorted(blocks)}")
         return m.group(1) + blocks[name] + m.group(4)
 
-    return BLOCK.sub(body, text)
+    return pattern.sub(body, text)
 
 
 # --- reading the store ------------------------------------------------------------------------
