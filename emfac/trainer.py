@@ -168,7 +168,9 @@ class Trainer:
     # -- construction -----------------------------------------------------------------------
     def _build_learner(self):
         cfg, info = self.cfg, self.info
-        self.qvalue = make_qvalue(info, cfg)
+        # an imitation loss has no critic: none is built (its initialisation would draw from
+        # the torch RNG that the exploration noise draws from next)
+        self.qvalue = make_qvalue(info, cfg) if cfg.algo.loss != "imitation" else None
         self.loss = LOSSES.get_or_raise(cfg.algo.loss)(
             self.actor, self.qvalue, info["action_spec"], cfg)
         critic = self.loss.value_loss is not None  # an imitation loss has no critic
