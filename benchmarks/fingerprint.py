@@ -8,7 +8,9 @@ trains again and names every recipe whose fingerprint differs; it exits 1 if any
 
 A code change that is meant to keep the numbers (a redesign, a faster update) must pass
 ``--check`` against a file written before it; one meant to change them (a new default) says so
-in its own commit. Every update of a learner runs the same code from the first one on, so a
+in its own commit. ``benchmarks/fingerprints-5v5.json`` holds the fingerprints of the code on
+``main`` as of its last commit, written on a 2-core x86 CPU with torch 2.13 (another CPU or
+torch build may round differently: write your own reference there first). Every update of a learner runs the same code from the first one on, so a
 short run tells the same as a long one, in a fraction of the time.
 """
 from __future__ import annotations

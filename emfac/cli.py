@@ -82,7 +82,9 @@ def cmd_train(args) -> int:
             raise RecipeError("train: give a recipe (see `emfac recipes`) or --resume RUN_DIR")
         cfg = compose(args.recipe, args.overrides)
 
-    from emfac.trainer import Interrupted, resume_run, start_run, stop_on_signals, summary_text
+    from emfac.progress import summary_text
+    from emfac.signals import Interrupted, stop_on_signals
+    from emfac.trainer import resume_run, start_run
 
     trainer = resume_run(Path(args.resume), overrides) if args.resume else start_run(cfg)
     if not args.resume:
@@ -116,8 +118,10 @@ def cmd_eval(args) -> int:
     ckpt_dir = run_dir / "checkpoints"
     if not any((ckpt_dir / n).exists() for n in ("last.pt", "prev.pt")):
         raise RecipeError(f"{run_dir}: no checkpoints/last.pt to evaluate")
+    from emfac.errors import CheckpointMismatch
     from emfac.evaluate import evaluate
-    from emfac.trainer import CheckpointMismatch, Trainer, atomic_write, read_checkpoint
+    from emfac.run_files import atomic_write, read_checkpoint
+    from emfac.trainer import Trainer
 
     sd, ckpt = read_checkpoint(ckpt_dir, doing="evaluating")
     trainer = Trainer(cfg, run_dir)

@@ -25,7 +25,7 @@ ACTION = ("defenders", "action")
 
 def _critic_value(trainer, td) -> torch.Tensor:
     """``Q_1`` of every agent ``(*B, n)`` at ``td``'s action (TD3: the first twin)."""
-    m = trainer.loss.module
+    m = trainer.learner.loss.module
     if hasattr(m, "qvalue_network"):
         net, params = m.qvalue_network, m.qvalue_network_params[0]
     else:
@@ -106,8 +106,8 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
             out[f"{name}_abs_action"] = [round(v, 3) for v in x.abs().mean(0).tolist()]
             out[f"{name}_saturated"] = [round(v, 3) for v in (x.abs() > 0.99).float().mean(0)
                                         .tolist()]
-    if trainer.info.get("emfac") is not None:  # the run's EMFACComponents: E_a, D_s, f_att, D_R
-        out.update(encoder_stats(trainer.info["emfac"].encoder, a[live], ty[live]))
+    if getattr(trainer.learner, "components", None) is not None:  # EMFAC's E_a, D_s, f_att, D_R
+        out.update(encoder_stats(trainer.learner.components.encoder, a[live], ty[live]))
     return out
 
 

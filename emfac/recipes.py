@@ -329,13 +329,13 @@ def validate(cfg: DictConfig) -> None:
     from emfac import registry  # names only: the tables import their parts on first use
 
     a = cfg.algo
-    for key, table, names in (("actor", registry.ACTORS, [a.actor]),
-                              ("critic_input", registry.CRITIC_INPUTS, [a.critic_input]),
-                              ("loss", registry.LOSSES, [a.loss]),
-                              ("actor_update", registry.ACTOR_UPDATES, [a.actor_update]),
-                              ("aux_losses", registry.AUX_LOSSES, list(a.aux_losses))):
-        for name in names:
-            need(name in table, f"unknown algo.{key} {name!r}; known: {', '.join(table)}")
+    for key, table, name in (("actor", registry.ACTORS, a.actor),
+                             ("critic_input", registry.CRITIC_INPUTS, a.critic_input),
+                             ("loss", registry.LOSSES, a.loss)):
+        need(name in table, f"unknown algo.{key} {name!r}; known: {', '.join(table)}")
+    need(not a.learn or a.name in registry.LEARNERS,
+         f"algo.name {a.name!r} has no learner (emfac.registry.LEARNERS: "
+         f"{', '.join(registry.LEARNERS)}); a scripted policy says algo.learn=false")
 
 
 def load_run_config(run_dir: Path, overrides: Sequence[str] = ()) -> DictConfig:

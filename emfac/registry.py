@@ -1,7 +1,7 @@
 """Name -> factory tables: every part a recipe can choose by name, listed in this one file.
 
-A recipe names its parts (``algo.actor``, ``algo.critic_input``, ``algo.loss``,
-``algo.actor_update``, ``algo.aux_losses``); the trainer looks them up here and has no
+A recipe names its parts (``algo.name``'s learner, ``algo.actor``, ``algo.critic_input``,
+``algo.loss``); the trainer and the learners look them up here and have no
 ``if algo == ...`` branch. Each entry is written ``"module:attribute"`` and imported on first
 use, so the tables hold every built-in part without importing torch, and no module registers
 itself as a side effect of being imported.
@@ -17,8 +17,10 @@ The factories' signatures, per table:
 - ``ACTORS``: ``(info, cfg) -> TensorDictModule`` writing ``("defenders", "action")``.
 - ``CRITIC_INPUTS``: ``(info, cfg) -> CriticInputBuilder`` (docs/trainer.md, *Modules*).
 - ``LOSSES``: ``(actor, qvalue, action_spec, cfg) -> emfac.losses.OffPolicyLoss``.
-- ``ACTOR_UPDATES``: ``(trainer) -> rule``, with ``rule(td) -> actor loss``.
-- ``AUX_LOSSES``: ``(trainer) -> aux``, with ``aux(td) -> dict of metrics``.
+- ``LEARNERS``: ``(info, cfg, actor) -> emfac.learners.base.Learner``, by ``algo.name``.
+
+A learner reads the options of its own update (``algo.actor_update`` of HATD3 / HADDPG,
+``algo.aux_losses`` of EMFAC) and refuses values it does not have.
 """
 from __future__ import annotations
 
@@ -94,17 +96,19 @@ LOSSES = Registry("loss", {
     "td3_stock": "emfac.losses:td3_stock_loss",
     "ddpg": "emfac.losses:ddpg_loss",
     "imitation": "emfac.losses.imitation:imitation_loss",
-    "td3_team": "emfac.updates:td3_team_loss",
-    "ddpg_team": "emfac.updates:ddpg_team_loss",
+    "td3_team": "emfac.learners.team_critic:td3_team_loss",
+    "ddpg_team": "emfac.learners.team_critic:ddpg_team_loss",
 })
 
-ACTOR_UPDATES = Registry("actor update rule", {
-    "simultaneous": "emfac.trainer:SimultaneousActorUpdate",
-    "sequential": "emfac.updates:sequential_update",
-    "sequential_fixed": "emfac.updates:sequential_fixed_update",
-})
-
-AUX_LOSSES = Registry("auxiliary loss", {
-    "emfac_representation": "emfac.losses.representation:emfac_representation",
-    "attention_representation": "emfac.modules.mean_field:attention_representation",
+# the learner of each algorithm (algo.name); the independent and centralised TD3 / DDPG
+# variants differ only in their critic input, so they share one learner
+_OFF_POLICY = "emfac.learners.base:OffPolicyLearner"
+_EMFAC = "emfac.learners.emfac:EMFACLearner"
+LEARNERS = Registry("learner", {
+    "iddpg": _OFF_POLICY, "itd3": _OFF_POLICY, "maddpg": _OFF_POLICY, "matd3": _OFF_POLICY,
+    "mtmfac": _OFF_POLICY,
+    "haddpg": "emfac.learners.hatd3:HALearner", "hatd3": "emfac.learners.hatd3:HALearner",
+    "emfac": _EMFAC, "emfac_wo_att_s": _EMFAC, "emfac_wo_att_a": _EMFAC,
+    "emfac_wo_att_as": _EMFAC, "emfac_wo_emf": _EMFAC,
+    "dagger": "emfac.learners.dagger:DAggerLearner",
 })

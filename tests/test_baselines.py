@@ -7,11 +7,9 @@ import pytest
 import torch
 from test_trainer_common import TINY, game  # noqa: F401
 
-# until emfac/modules/__init__.py imports these (docs/algorithms.md, "Integration"),
-# register the update rules, losses, critic inputs and aux loss here
-import emfac.modules.emfac_critic_inputs  # noqa: F401
+import emfac.learners.sequential as up
+import emfac.learners.team_critic as team
 import emfac.modules.mean_field as mf
-import emfac.updates as up
 from emfac.modules.critic_inputs import ACTION, OBS
 from emfac.modules.high_level_action import default_layout, others_index
 from emfac.recipes import compose
@@ -70,7 +68,7 @@ def test_sequential_update_sees_the_updated_actions(monkeypatch, shared):
     (HARL's share_param) the same holds, and the shared network takes one step per agent."""
     trainer = _trainer("hatd3_2v2", ["algo.actor_update=sequential_fixed",
                                      f"algo.share_params={str(shared).lower()}"])
-    rule = trainer.actor_update
+    rule = trainer.learner.actor_update
     assert isinstance(rule, up.SequentialActorUpdate) and rule.fixed_order
     td = _batch(trainer)
     obs = td.get(OBS)
@@ -85,15 +83,15 @@ def test_sequential_update_sees_the_updated_actions(monkeypatch, shared):
         return -((joint[..., 1, :] - joint[..., 0, :]) ** 2).sum(-1)
 
     monkeypatch.setattr(rule, "value_fn", lambda net, td_: lambda j, k: constructed_q(net, td_, j, k))
-    params_before = [p.detach().clone() for p in trainer.loss.actor_params]
-    after_step, real_step = [], rule.opt.step
+    params_before = [p.detach().clone() for p in trainer.learner.loss.actor_params]
+    after_step, real_step = [], rule.optimizer.step
 
     def step(**kw):
         real_step(**kw)
         with torch.no_grad():
             after_step.append(rule.actions(obs).clone())
 
-    monkeypatch.setattr(rule.opt, "step", step)
+    monkeypatch.setattr(rule.optimizer, "step", step)
     rule(td)
     assert rule.last_order == [0, 1] and len(after_step) == 2
     # agent 0 saw everyone's current actions
@@ -104,14 +102,14 @@ def test_sequential_update_sees_the_updated_actions(monkeypatch, shared):
     torch.testing.assert_close(seen[1][..., 1, :], after_step[0][..., 1, :])
     assert not torch.allclose(seen[1][..., 0, :], before[..., 0, :])  # stale: would fail
     assert not torch.allclose(seen[1][..., 0, :], td.get(ACTION)[..., 0, :])  # buffer: would fail
-    st = trainer.actor_opt.state[trainer.loss.actor_params[0]]
+    st = trainer.learner.actor_opt.state[trainer.learner.loss.actor_params[0]]
     if shared:  # one network, one Adam, one step per agent
-        assert isinstance(trainer.actor_opt, torch.optim.Adam)
-        assert all(p.shape[0] == 1 for p in trainer.loss.actor_params)
+        assert isinstance(trainer.learner.actor_opt, torch.optim.Adam)
+        assert all(p.shape[0] == 1 for p in trainer.learner.loss.actor_params)
         assert int(st["step"]) == 2
         return
     # both agents moved, each only on its own slice (agent 0 once, agent 1 once)
-    for p0, p in zip(params_before, trainer.loss.actor_params, strict=True):
+    for p0, p in zip(params_before, trainer.learner.loss.actor_params, strict=True):
         assert not torch.equal(p0[0], p[0]) and not torch.equal(p0[1], p[1])
     assert st["step"].tolist() == [1, 1]
 
@@ -134,17 +132,17 @@ def test_agent_forward_is_the_whole_network_s_row(shared, agent_id):
 def test_agent_step_changes_only_that_agent(monkeypatch):
     trainer = _trainer("haddpg_5v5", ["algo.actor_update=sequential_fixed",
                                       "algo.share_params=false"])
-    rule = trainer.actor_update
+    rule = trainer.learner.actor_update
     td = _batch(trainer)
     snaps = []
-    real_step = rule.opt.step
+    real_step = rule.optimizer.step
 
     def step(agent=None):
-        before = [p.detach().clone() for p in trainer.loss.actor_params]
+        before = [p.detach().clone() for p in trainer.learner.loss.actor_params]
         real_step(agent=agent)
-        snaps.append((agent, before, [p.detach().clone() for p in trainer.loss.actor_params]))
+        snaps.append((agent, before, [p.detach().clone() for p in trainer.learner.loss.actor_params]))
 
-    monkeypatch.setattr(rule.opt, "step", step)
+    monkeypatch.setattr(rule.optimizer, "step", step)
     rule(td)
     assert [a for a, _, _ in snaps] == [0, 1, 2, 3, 4]
     for k, before, after in snaps:
@@ -154,10 +152,10 @@ def test_agent_step_changes_only_that_agent(monkeypatch):
 
 
 def test_permutation_changes_unless_fixed():
-    rule = _trainer("hatd3_5v5").actor_update
+    rule = _trainer("hatd3_5v5").learner.actor_update
     orders = {tuple(rule.order()) for _ in range(20)}
     assert len(orders) > 1 and all(sorted(o) == list(range(5)) for o in orders)
-    fixed = _trainer("hatd3_5v5", ["algo.actor_update=sequential_fixed"]).actor_update
+    fixed = _trainer("hatd3_5v5", ["algo.actor_update=sequential_fixed"]).learner.actor_update
     assert {tuple(fixed.order()) for _ in range(5)} == {(0, 1, 2, 3, 4)}
     # through update(): every actor update draws a fresh order
     trainer = _trainer("hatd3_5v5", ["algo.policy_delay=1"])
@@ -165,7 +163,7 @@ def test_permutation_changes_unless_fixed():
     seen = set()
     for _ in range(6):
         trainer.update(td)
-        seen.add(tuple(trainer.actor_update.last_order))
+        seen.add(tuple(trainer.learner.actor_update.last_order))
     assert len(seen) > 1
 
 
@@ -174,7 +172,7 @@ def test_permutation_changes_unless_fixed():
 def test_agent_value_is_the_critics_value(loss, critic_input):
     """The sliced Q_k (per-agent critic) or the team value equals the full critic's output."""
     trainer = _trainer("hatd3_5v5", [f"algo.loss={loss}", f"algo.critic_input={critic_input}"])
-    rule = trainer.actor_update
+    rule = trainer.learner.actor_update
     td = _batch(trainer, 16)
     net, params = rule._critic()
     with params.to_module(net, preserve_module_state=False):
@@ -194,16 +192,16 @@ def test_agent_value_is_the_critics_value(loss, critic_input):
 
 def test_team_critic_is_one_network_on_the_team_reward():
     trainer = _trainer("hatd3_5v5", ["algo.loss=td3_team", "algo.critic_input=global"])
-    head = trainer.loss.module.qvalue_network[1].module
-    assert isinstance(head, up.TeamHead)
+    head = trainer.learner.loss.module.qvalue_network[1].module
+    assert isinstance(head, team.TeamHead)
     # one network (the twin dim 2 is TD3's), input = global state + joint action
-    w0 = trainer.loss.module.qvalue_network_params["module", "1", "module", "net", "0", "weight"]
+    w0 = trainer.learner.loss.module.qvalue_network_params["module", "1", "module", "net", "0", "weight"]
     assert w0.shape == (2, 16, trainer.info["state_dim"] + 5 * 2)
     td = _batch(trainer, 16)
-    up.add_team_targets(td)
+    team.add_team_targets(td)
     r = td.get(("next", "defenders", "reward"))
-    torch.testing.assert_close(td.get(("next", up.TEAM_REWARD)), r.mean(-2))
-    lc = trainer.loss.value_loss(_batch(trainer, 16))
+    torch.testing.assert_close(td.get(("next", team.TEAM_REWARD)), r.mean(-2))
+    lc = trainer.learner.loss.value_loss(_batch(trainer, 16))
     assert torch.isfinite(lc)
 
 
@@ -280,9 +278,9 @@ def test_mtmf_builder_reads_types_from_the_observation():
 
 def test_mtmf_attention_builder_weights_obs_and_type_means():
     trainer = _trainer("emfac_wo_emf_5v5")
-    b = trainer.qvalue[0]
+    b = trainer.learner.qvalue[0]
     assert isinstance(b, mf.AttentionMultiTypeMeanFieldInput)
-    comps = trainer.info["emfac"]
+    comps = trainer.learner.components
     td = _batch(trainer, 8)
     obs, a = td.get(OBS), td.get(ACTION)
     x = b(td.clone()).get(("defenders", "critic_input"))
@@ -325,26 +323,26 @@ def test_recipe_resolves_at_every_scale(algo, n):
 def test_baseline_recipe_end_to_end(algo, n):
     trainer = start_run(compose(f"{algo}_{n}v{n}", FAST))
     if algo == "emfac_wo_emf":
-        enc = {k: v.clone() for k, v in trainer.info["emfac"].encoder.state_dict().items()}
+        enc = {k: v.clone() for k, v in trainer.learner.components.encoder.state_dict().items()}
         # at 2v2 the one neighbour always has weight 1: f_att gets no gradient, D_R does
         part = "attention" if n > 2 else "reward_decoder"
-        att = {k: v.clone() for k, v in getattr(trainer.info["emfac"], part).state_dict().items()}
+        att = {k: v.clone() for k, v in getattr(trainer.learner.components, part).state_dict().items()}
     summary = trainer.train()
     on_disk = json.loads((trainer.run_dir / "summary.json").read_text())
     assert on_disk["frames"] == 256 and on_disk["updates"] > 0 and summary["frames"] == 256
     assert 0 <= on_disk["success_rate"] <= 1 and 0 <= on_disk["collision_rate"] <= 1
     assert (trainer.run_dir / "checkpoints" / "last.pt").exists()
     if algo in ("haddpg", "hatd3"):
-        steps = trainer.actor_opt.state[trainer.loss.actor_params[0]]["step"]
-        actor_updates = trainer.updates // trainer.loss.policy_delay
-        if trainer.actor_update.shared:  # one network: a step per agent per actor update
+        steps = trainer.learner.actor_opt.state[trainer.learner.loss.actor_params[0]]["step"]
+        actor_updates = trainer.updates // trainer.learner.loss.policy_delay
+        if trainer.learner.actor_update.shared:  # one network: a step per agent per actor update
             assert int(steps) == actor_updates * n
         else:
-            assert isinstance(trainer.actor_opt, up.SlicewiseAdam)
+            assert isinstance(trainer.learner.actor_opt, up.SlicewiseAdam)
             assert steps.tolist() == [actor_updates] * n  # every agent once per actor update
     if algo == "emfac_wo_emf":
-        comps = trainer.info["emfac"]
-        (aux,) = trainer.aux_losses
+        comps = trainer.learner.components
+        aux = trainer.learner.representation
         assert aux.train_attention and not aux.train_encoder and aux.steps == trainer.updates
         assert all(torch.equal(enc[k], v) for k, v in comps.encoder.state_dict().items())
         assert any(not torch.equal(att[k], v)
@@ -354,12 +352,12 @@ def test_baseline_recipe_end_to_end(algo, n):
 def test_hatd3_resume_restores_the_per_agent_adam():
     trainer = start_run(compose("hatd3_2v2", FAST + ["run.id=r", "algo.share_params=false"]))
     trainer.train()
-    p0 = trainer.loss.actor_params[0]
-    ref = {k: v.clone() for k, v in trainer.actor_opt.state[p0].items()}
+    p0 = trainer.learner.loss.actor_params[0]
+    ref = {k: v.clone() for k, v in trainer.learner.actor_opt.state[p0].items()}
     again = resume_run(trainer.run_dir)
     again.load_checkpoint()
-    assert isinstance(again.actor_opt, up.SlicewiseAdam)
-    st = again.actor_opt.state[again.loss.actor_params[0]]
+    assert isinstance(again.learner.actor_opt, up.SlicewiseAdam)
+    st = again.learner.actor_opt.state[again.learner.loss.actor_params[0]]
     for k, v in ref.items():
         assert torch.equal(st[k], v)
 

@@ -7,7 +7,9 @@ import pytest
 MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
            "emfac.losses.imitation", "emfac.extras", "emfac.recipes",
            "emfac.experiments.store_report", "emfac.modules.critic_inputs",
-           "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval"]
+           "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval",
+           "emfac.trainer", "emfac.learners.base", "emfac.learners.hatd3", "emfac.learners.emfac",
+           "emfac.learners.dagger"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -280,12 +280,16 @@ def test_every_and_state_dict_roundtrip():
     outs = [rep(batch(3, seed=s)) for s in range(4)]
     assert [bool(o) for o in outs] == [True, False, True, False] and rep.steps == 2
     sd = copy.deepcopy(rep.state_dict())
+    # the modules it trains are their owner's (the EMFAC learner saves them): the loss's
+    # state is its counters and its optimiser only
+    assert list(sd) == ["_extra_state"]
     rep2 = RepresentationLoss(components(3), freeze_after=10, every=2)
     rep2.load_state_dict(sd)
     assert rep2.steps == 2 and rep2.calls == 4
-    assert rep2.optimizer.state_dict()["state"].keys() == rep.optimizer.state_dict()["state"].keys()
-    for k, v in rep.components.state_dict().items():
-        assert torch.equal(v, rep2.components.state_dict()[k])
+    m1, m2 = rep.optimizer.state_dict()["state"], rep2.optimizer.state_dict()["state"]
+    assert m1.keys() == m2.keys()
+    for k in m1:
+        assert torch.equal(m1[k]["exp_avg"], m2[k]["exp_avg"])
 
 
 def test_nograd_wrapper_hides_parameters():
@@ -325,8 +329,9 @@ def test_critic_loss_never_changes_encoder_or_attention(name, own_slot):
     env = PerimeterDefenseEnv(n, batch_size=(8,), seed=0)
     info = env_info(env)
     cfg = _cfg(n, name, critic_own_action=own_slot)
-    actor, qvalue = mlp_actor(info, cfg), make_qvalue(info, cfg)
-    c = info["emfac"]
+    actor = mlp_actor(info, cfg)
+    c = EMFACComponents.from_info(info, cfg)
+    qvalue = make_qvalue(info, cfg, CRITIC_INPUTS[name](info, cfg, components=c))
     assert qvalue[0].out_dim == info["obs_dim"] + (4 if own_slot == "high_level" else 2) + 4
     loss = td3_loss(actor, qvalue, info["action_spec"], cfg)
     own = {id(p) for p in c.parameters()}
@@ -358,9 +363,9 @@ def test_ablations_differ_from_emfac_exactly_where_the_table_says(n):
     info = {"n_agents": n, "obs_dim": obs.shape[-1], "action_dim": 2,
             "obs_layout": default_layout(n)}
     # the paper's own-action slot, a_hat_i
-    builders = {name: CRITIC_INPUTS[name](info, _cfg(n, name, critic_own_action="high_level"))
-                for name in VARIANTS}
-    c = info["emfac"]
+    cfg = _cfg(n, "emfac", critic_own_action="high_level")
+    c = EMFACComponents.from_info(info, cfg)
+    builders = {name: CRITIC_INPUTS[name](info, cfg, components=c) for name in VARIANTS}
     assert all(b.components is c for b in builders.values())  # one shared container
     td = TensorDict({OBS: obs, ACTION: action}, [B])
     x = {name: b(td.clone())["defenders", "critic_input"] for name, b in builders.items()}
@@ -409,11 +414,14 @@ def test_raw_own_action_and_no_mean_action_change_only_their_slots():
             "obs_layout": default_layout(n)}
     from omegaconf import OmegaConf
 
-    torch.manual_seed(0)
-    paper = CRITIC_INPUTS["emfac"](dict(info), _cfg(n, "emfac", critic_own_action="high_level"))
-    torch.manual_seed(0)  # the same E_a and f_att weights
+    def emfac_input(cfg):
+        torch.manual_seed(0)  # the same E_a and f_att weights each time
+        c = EMFACComponents.from_info(info, cfg)
+        return CRITIC_INPUTS["emfac"](info, cfg, components=c)
+
+    paper = emfac_input(_cfg(n, "emfac", critic_own_action="high_level"))
     raw_cfg = _cfg(n, "emfac", critic_own_action="raw")
-    raw = CRITIC_INPUTS["emfac"](dict(info), raw_cfg)
+    raw = emfac_input(raw_cfg)
     o = obs.shape[-1]
     assert raw.out_dim == o + 2 + h
     x_paper = paper.components.critic_input(obs, action, True, True)
@@ -428,9 +436,8 @@ def test_raw_own_action_and_no_mean_action_change_only_their_slots():
     with pytest.raises(ValueError, match="critic_own_action"):
         components(n, critic_own_action="both")
     # without the mean part the input ends after the own action
-    torch.manual_seed(0)
     bare_cfg = OmegaConf.merge(raw_cfg, {"algo": {"emfac": {"critic_mean_action": "none"}}})
-    bare = CRITIC_INPUTS["emfac"](dict(info), bare_cfg)
+    bare = emfac_input(bare_cfg)
     assert bare.out_dim == o + 2
     torch.testing.assert_close(bare.components.critic_input(obs, action, True, True),
                                x_raw[..., :o + 2])

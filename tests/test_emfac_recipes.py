@@ -42,36 +42,36 @@ def test_emfac_recipe_end_to_end(algo, n):
 def test_paper_own_action_recipe_end_to_end():
     trainer = start_run(compose("emfac_5v5", [*FAST, "algo.emfac.critic_own_action=high_level"]))
     o = trainer.info["obs_dim"]
-    assert trainer.qvalue[0].out_dim == o + 4 + 4
+    assert trainer.learner.qvalue[0].out_dim == o + 4 + 4
     _check_trained(trainer, "emfac")
 
 
 def _check_trained(trainer, algo):
-    comps = trainer.info["emfac"]
+    comps = trainer.learner.components
     before = {k: v.clone() for k, v in comps.encoder.state_dict().items()}
     summary = trainer.train()
     on_disk = json.loads((trainer.run_dir / "summary.json").read_text())
     assert on_disk["frames"] == 256 and on_disk["updates"] > 0
     assert 0 <= on_disk["success_rate"] <= 1 and summary["frames"] == 256
-    (aux,) = trainer.aux_losses
-    builder = trainer.qvalue[0]
+    aux = trainer.learner.representation
+    builder = trainer.learner.qvalue[0]
     assert builder.components is comps and aux.components is comps  # one shared container
     assert aux.steps == trainer.updates  # one representation step per RL update
     assert aux.train_attention == (algo != "emfac_wo_att_as")
     assert any(not torch.equal(before[k], v) for k, v in comps.encoder.state_dict().items())
     own = {id(p) for p in comps.parameters()}
-    assert not own & {id(p) for p in trainer.loss.module.parameters()}
+    assert not own & {id(p) for p in trainer.learner.loss.module.parameters()}
 
 
 def test_resume_restores_the_representation_modules():
     trainer = start_run(compose("emfac_2v2", FAST + ["run.id=r"]))
     trainer.train()
-    ref = {k: v.clone() for k, v in trainer.info["emfac"].state_dict().items()}
-    steps = trainer.aux_losses[0].steps
+    ref = {k: v.clone() for k, v in trainer.learner.components.state_dict().items()}
+    steps = trainer.learner.representation.steps
     again = resume_run(trainer.run_dir)
     again.load_checkpoint()
-    assert again.aux_losses[0].steps == steps
-    for k, v in again.info["emfac"].state_dict().items():
+    assert again.learner.representation.steps == steps
+    for k, v in again.learner.components.state_dict().items():
         assert torch.equal(v, ref[k])
 
 
@@ -87,7 +87,7 @@ def test_emfac_settings_are_recipe_keys():
     assert o["attention_rate"] == 0.5 and o["freeze_after"] == 7 and o["high_action_dim"] == 4
     trainer = start_run(compose("emfac_2v2", FAST + ["algo.emfac.freeze_after=3"]))
     trainer.train()
-    assert trainer.aux_losses[0].steps == 3 and trainer.aux_losses[0].frozen
+    assert trainer.learner.representation.steps == 3 and trainer.learner.representation.frozen
 
 
 def test_one_update_scores_each_observation_once():
@@ -98,12 +98,12 @@ def test_one_update_scores_each_observation_once():
     tr = Trainer(compose("emfac_5v5", FAST))
     with torch.no_grad():
         tr.buffer.extend(tr.env.rollout(8, tr.explore, break_when_any_done=False))
-    c, calls = tr.info["emfac"], []
+    c, calls = tr.learner.components, []
     scores = c.attention.scores
     c.attention.scores = lambda obs: (calls.append(obs), scores(obs))[1]
-    for _ in range(2 * tr.loss.policy_delay):
+    for _ in range(2 * tr.learner.loss.policy_delay):
         calls.clear()
-        with_actor = (tr.updates + 1) % tr.loss.policy_delay == 0
+        with_actor = (tr.updates + 1) % tr.learner.loss.policy_delay == 0
         tr.update()
         # 2 in the critic input; the representation step scores the current one with grad
         assert len(calls) == 3, (with_actor, len(calls))
@@ -135,7 +135,7 @@ def test_frozen_attention_stored_in_the_replay_gives_the_same_losses(algo):
     assert WEIGHTS in tr.buffer.features
     td = tr.buffer.sample()
     assert ("next", *WEIGHTS) in td.keys(True)
-    m = tr.loss.module
+    m = tr.learner.loss.module
     torch.manual_seed(0)
     with_stored = m.value_loss(td)[0]
     torch.manual_seed(0)
@@ -145,7 +145,7 @@ def test_frozen_attention_stored_in_the_replay_gives_the_same_losses(algo):
                                m.actor_loss(td.exclude(WEIGHTS, ("next", *WEIGHTS)))[0])
     feature = tr.buffer.features[WEIGHTS]
     feature.fill(tr.buffer.frames, torch.arange(tr.buffer.obs_written))  # every frame stored
-    c, calls = tr.info["emfac"], []
+    c, calls = tr.learner.components, []
     scores = c.attention.scores
     c.attention.scores = lambda obs: (calls.append(obs), scores(obs))[1]
     for _ in range(3):

@@ -25,8 +25,8 @@ def test_the_student_regresses_on_the_teachers_actions():
     with torch.no_grad():
         tr.buffer.extend(tr.env.rollout(48, tr.explore, break_when_any_done=False))
     batch = tr.buffer.sample(128)
-    first = tr.loss.actor_loss(batch).item()
+    first = tr.learner.loss.actor_loss(batch).item()
     for _ in range(150):
         tr.update()
-    assert tr.critic_opt is None and tr.updates == 150
-    assert tr.loss.actor_loss(batch).item() < 0.5 * first
+    assert "critic_opt" not in tr.learner.optimizers and tr.updates == 150
+    assert tr.learner.loss.actor_loss(batch).item() < 0.5 * first

@@ -24,16 +24,16 @@ def _batch(trainer, size=32):
 
 def _actor_grads(trainer, td):
     """Per-agent gradient of the actor loss: one flat vector per agent, ``(n, P)``."""
-    params = trainer.loss.actor_params
+    params = trainer.learner.loss.actor_params
     for p in params:
         p.grad = None
-    trainer.loss.actor_loss(td).backward()
+    trainer.learner.loss.actor_loss(td).backward()
     return torch.cat([p.grad.reshape(p.shape[0], -1) for p in params], -1)
 
 
 def _critic_slices(trainer):
     """The first twin critic's stacked weights (agent on the dim after the twin dim)."""
-    return [p for p in trainer.loss.module.qvalue_network_params.values(True, True)]
+    return [p for p in trainer.learner.loss.module.qvalue_network_params.values(True, True)]
 
 
 @pytest.mark.parametrize("critic_input", ["global", "agent_global"])
@@ -46,7 +46,7 @@ def test_maddpg_actor_follows_its_own_critic_only(recipe, critic_input):
     trainer = _trainer(recipe, ["algo.share_params=false", f"algo.critic_input={critic_input}"])
     td = _batch(trainer)
     g0 = _actor_grads(trainer, td)
-    module = trainer.loss.module
+    module = trainer.learner.loss.module
     params = (module.qvalue_network_params if hasattr(module, "qvalue_network_params")
               else module.value_network_params)
     agent_dim = 1 if hasattr(module, "qvalue_network_params") else 0  # twin dim first (TD3)
@@ -72,7 +72,7 @@ def test_maddpg_critic_values_unchanged_by_the_gradient_masking():
     torch.manual_seed(0)
     trainer = _trainer("matd3_3v3")
     td = _batch(trainer)
-    builder = trainer.qvalue[0]
+    builder = trainer.learner.qvalue[0]
     plain = builder.build(td)
     a = td.get(ACTION).clone().requires_grad_(True)
     masked = builder.build(td.clone().set(ACTION, a))
@@ -89,10 +89,10 @@ def test_agent_global_input_is_own_obs_own_action_state_then_the_others():
     want = torch.stack([
         torch.cat([obs[:, i], act[:, i], state, *[act[:, j] for j in range(3) if j != i]], -1)
         for i in range(3)], 1)
-    builder = trainer.qvalue[0]
+    builder = trainer.learner.qvalue[0]
     torch.testing.assert_close(builder.build(td), want)
     assert builder.out_dim == want.shape[-1]
-    net = trainer.qvalue[1].module
+    net = trainer.learner.qvalue[1].module
     assert net.share_params and not net.agent_id
 
 
@@ -105,7 +105,7 @@ def test_global_obs_input_is_the_state_every_observation_and_the_joint_action(re
     td = _batch(trainer)
     obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
     row = torch.cat([state, obs.flatten(-2), act.flatten(-2)], -1)
-    builder = trainer.qvalue[0]
+    builder = trainer.learner.qvalue[0]
     torch.testing.assert_close(builder.build(td), row.unsqueeze(1).expand(-1, 3, -1))
     assert builder.out_dim == row.shape[-1]
     trainer.update(td)  # the loss (per-agent or team critic) runs on it
@@ -155,11 +155,11 @@ def test_action_penalty_adds_the_mean_squared_action(recipe):
     torch.manual_seed(0)
     plain = _trainer(recipe, ["algo.action_penalty=0.0"])
     penal = _trainer(recipe, ["algo.action_penalty=0.5"])
-    penal.loss.module.load_state_dict(plain.loss.module.state_dict())
+    penal.learner.loss.module.load_state_dict(plain.learner.loss.module.state_dict())
     td = _batch(plain)
     a = plain.actor(td.clone()).get(ACTION)
-    expected = plain.loss.actor_loss(td.clone()) + 0.5 * a.pow(2).mean()
-    torch.testing.assert_close(penal.loss.actor_loss(td.clone()), expected)
+    expected = plain.learner.loss.actor_loss(td.clone()) + 0.5 * a.pow(2).mean()
+    torch.testing.assert_close(penal.learner.loss.actor_loss(td.clone()), expected)
 
 
 def test_the_asymmetric_critic_reads_the_state_and_trains_an_independent_learner(tmp_path):
@@ -170,7 +170,7 @@ def test_the_asymmetric_critic_reads_the_state_and_trains_an_independent_learner
     td = _batch(trainer)
     obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
     want = torch.stack([torch.cat([obs[:, i], act[:, i], state], -1) for i in range(3)], 1)
-    builder = trainer.qvalue[0]
+    builder = trainer.learner.qvalue[0]
     torch.testing.assert_close(builder.build(td), want)
     assert builder.out_dim == want.shape[-1]
     assert "state" not in trainer.actor.in_keys

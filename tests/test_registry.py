@@ -7,8 +7,7 @@ import pytest
 from emfac import registry
 from emfac.recipes import RecipeError, compose
 
-TABLES = [registry.ACTORS, registry.CRITIC_INPUTS, registry.LOSSES, registry.ACTOR_UPDATES,
-          registry.AUX_LOSSES]
+TABLES = [registry.ACTORS, registry.CRITIC_INPUTS, registry.LOSSES, registry.LEARNERS]
 
 
 @pytest.mark.parametrize("table", TABLES, ids=lambda t: t.kind)
@@ -20,8 +19,7 @@ def test_every_builtin_entry_resolves_to_a_callable(table):
 
 def test_the_tables_list_their_names_without_importing_torch():
     code = ("import sys; from emfac import registry as r; "
-            "names = [n for t in (r.ACTORS, r.CRITIC_INPUTS, r.LOSSES, r.ACTOR_UPDATES, "
-            "r.AUX_LOSSES) for n in t]; "
+            "names = [n for t in (r.ACTORS, r.CRITIC_INPUTS, r.LOSSES, r.LEARNERS) for n in t]; "
             "assert 'emfac' in names and 'td3_team' in r.LOSSES and 'x' not in r.LOSSES; "
             "assert 'torch' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -46,3 +44,16 @@ def test_a_recipe_naming_an_unknown_part_is_refused_and_a_registered_one_accepte
         assert compose("itd3_5v5", [f"algo.critic_input={name}"]).algo.critic_input == name
     finally:
         registry.CRITIC_INPUTS._entries.pop(name)
+
+
+def test_a_learner_refuses_an_option_of_another_algorithm():
+    from emfac.trainer import Trainer
+
+    tiny = ["env.num_envs=2", "trainer.batch_size=8", "trainer.progress=false"]
+    with pytest.raises(RecipeError, match="algo.actor_update='sequential' is not one that the "
+                                          "itd3 learner has; it has simultaneous"):
+        Trainer(compose("itd3_2v2", [*tiny, "algo.actor_update=sequential"]))
+    with pytest.raises(RecipeError, match="has no learner"):
+        compose("itd3_2v2", ["algo.name=itd4"])
+    with pytest.raises(RecipeError, match="reads EMFAC's representation modules"):
+        Trainer(compose("itd3_2v2", [*tiny, "algo.critic_input=emfac"]))

@@ -367,12 +367,12 @@ def test_clean_removes_the_run_folders_and_keeps_the_results(tmp_path, capsys):
 def test_the_eta_is_measured_from_the_first_update_not_the_warm_up(monkeypatch, capsys):
     from types import SimpleNamespace
 
-    from emfac import trainer as tr
+    from emfac import progress as tr
 
     clock = [0.0]
     monkeypatch.setattr(tr.time, "perf_counter", lambda: clock[0])
     run = SimpleNamespace(frames=0, wall_time=0.0, cfg=compose("itd3_2v2", TINY))
-    bar = tr._Progress(run, total=10_000)
+    bar = tr.Progress(run, total=10_000)
 
     def batch(frames, at, learning):
         run.frames, clock[0] = run.frames + frames, at

@@ -120,12 +120,12 @@ def test_target_networks_soft_update(algo):
     tr = _trainer(algo)
     _fill(tr)
     tau = tr.cfg.trainer.tau
-    m = tr.loss.module
+    m = tr.learner.loss.module
     names = [n for n in ("actor_network_params", "qvalue_network_params", "value_network_params")
              if hasattr(m, n)]
     assert len(names) == 2
     before = {n: _flat(getattr(m, "target_" + n)) for n in names}
-    for _ in range(tr.loss.policy_delay - 1):  # TD3: no target move before the delayed step
+    for _ in range(tr.learner.loss.policy_delay - 1):  # TD3: no target move before the delayed step
         tr.update()
         for n in names:
             after = _flat(getattr(m, "target_" + n))
@@ -167,11 +167,11 @@ def test_value_loss_equals_torchrl_td3_loss(algo):
     team = ["algo.loss=td3_team", "algo.critic_input=global"] if algo == "hatd3" else []
     tr = _trainer(algo, 3, team)
     _fill(tr)
-    m = tr.loss.module
+    m = tr.learner.loss.module
     assert m._split_critic()
     td = tr.buffer.sample()
     if team:  # the team critic's targets
-        from emfac.updates import add_team_targets
+        from emfac.learners.team_critic import add_team_targets
         td = add_team_targets(td)
     torch.manual_seed(5)
     ours, meta = m.value_loss(td)
@@ -218,9 +218,9 @@ def test_done_agent_mask_keeps_done_rows_out_of_both_losses(algo):
             r = batch.get(("next", "defenders", "reward"))
             batch.set(("next", "defenders", "reward"), torch.where(acting, r, r + 100.0))
         torch.manual_seed(2)
-        value = tr.loss.value_loss(batch.clone())
+        value = tr.learner.loss.value_loss(batch.clone())
         torch.manual_seed(2)
-        actor = tr.loss.actor_loss(batch.clone())
+        actor = tr.learner.loss.actor_loss(batch.clone())
         return value.item(), actor.item(), acting
 
     v0, a0, acting = losses(True, poison=False)
@@ -247,3 +247,40 @@ def test_acting_flag_is_the_defender_live_at_the_step_start():
     # a done defender's reward is zero: the rows the mask removes carry nothing
     r = stored.get(("next", "defenders", "reward"))
     assert (r[~stored.get(ACTING_KEY)] == 0).all()
+
+
+def _doc_block(name: str) -> str:
+    text = (Path(__file__).parents[1] / "docs" / "trainer.md").read_text()
+    block = text.split(f"<!-- example:{name} -->")[1].split(f"<!-- /example:{name} -->")[0]
+    return block.split("\n", 2)[2].rsplit("```", 1)[0]  # inside the code fence
+
+
+def test_the_documented_example_algorithm_trains(tmp_path, monkeypatch):
+    """docs/trainer.md, *Adding an algorithm*: its learner and recipe, as a user adds them."""
+    import shutil
+
+    from emfac import registry
+
+    recipes = tmp_path / "recipes"
+    shutil.copytree(Path(__file__).parents[1] / "recipes", recipes)
+    (recipes / "algorithms" / "td3_warmup.yaml").write_text(_doc_block("recipe"))
+    monkeypatch.setenv("EMFAC_RECIPES", str(recipes))
+    scope = {}
+    try:
+        exec(_doc_block("learner"), scope)  # noqa: S102 (the documented code, as a user runs it)
+        tr = Trainer(compose("td3_warmup_2v2", [
+            "env.num_envs=2", "trainer.batch_size=8", "trainer.progress=false"]))
+        assert isinstance(tr.learner, scope["WarmupTD3"])
+        tr.learner.warmup = 4
+        with torch.no_grad():
+            tr.buffer.extend(tr.env.rollout(8, tr.explore, break_when_any_done=False))
+        actor = [p.detach().clone() for p in tr.learner.loss.actor_params]
+        for _ in range(4):
+            tr.update()
+        assert all(torch.equal(a, p) for a, p in zip(actor, tr.learner.loss.actor_params))
+        for _ in range(2):
+            out = tr.update()
+        assert out["loss_actor"] != 0 and tr.updates == 6
+        assert not all(torch.equal(a, p) for a, p in zip(actor, tr.learner.loss.actor_params))
+    finally:
+        registry.LEARNERS._entries.pop("td3_warmup", None)

@@ -23,7 +23,8 @@ GROUP = "defenders"
 def trained(cfg, out: Path, recipe: str, extra=(), name="run"):
     """A trained Trainer for ``recipe`` under this experiment's budget (cached in out/name)."""
     from emfac.recipes import compose
-    from emfac.trainer import Trainer, atomic_write
+    from emfac.run_files import atomic_write
+    from emfac.trainer import Trainer
 
     b = BUDGETS[cfg.budget]
     overrides = [*b["overrides"], f"trainer.total_frames={b['frames']}", f"seed={cfg.seed}",
@@ -44,7 +45,8 @@ def trained(cfg, out: Path, recipe: str, extra=(), name="run"):
 
 
 def components(trainer):
-    emf = trainer.info.get("emfac")
+    """The EMFAC learner's representation modules (E_a, D_s, f_att, D_R)."""
+    emf = getattr(trainer.learner, "components", None)
     if emf is None:
         raise RuntimeError(f"{trainer.cfg.recipe} has no EMFAC components")
     return emf

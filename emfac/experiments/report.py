@@ -8,7 +8,7 @@ from pathlib import Path
 
 from perimeter_defense.render import save_figure
 
-from emfac.trainer import atomic_write
+from emfac.run_files import atomic_write
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

@@ -109,24 +109,26 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     """Train one job to the end and return its summary with its metrics rows.
 
     ``in_process``: the launcher's own process, where a signal stops the run after its
-    current update (``emfac.trainer.Interrupted``) instead of inside torch code.
+    current update (``emfac.signals.Interrupted``) instead of inside torch code.
     """
     import torch
 
     from emfac.recipes import compose
-    from emfac.trainer import start_run, stop_on_signals
+    from emfac.signals import stop_on_signals
+    from emfac.trainer import start_run
 
     torch.set_num_threads(1)
     overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
                  "checkpoint.save_buffer=false"]
     trainer = start_run(compose(job.recipe, overrides))
+    prov = provenance()  # the code that trains it: the tree may change while it runs
     if in_process:
         with stop_on_signals(trainer):
             summary = trainer.train()
     else:
         summary = trainer.train()
     config = training_config(job.recipe, job.overrides)  # cfg without where it ran
-    return _result(summary, job, config, provenance(), Path(runs_root).parent)
+    return _result(summary, job, config, prov, Path(runs_root).parent)
 
 
 def _result(summary: dict, job: Job, config: dict, prov: dict, store_dir: Path) -> dict:
@@ -200,7 +202,7 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
     """
     import yaml
 
-    from emfac.trainer import atomic_write
+    from emfac.run_files import atomic_write
 
     store_dir = Path(store_dir)
     store_dir.mkdir(parents=True, exist_ok=True)
@@ -299,7 +301,7 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
 def _adopt(result: dict, job: Job, store_dir: Path, want: dict, source: Path) -> dict | None:
     """A legacy result whose run folder's ``config.yaml`` is the job's configuration, stored
     as a fresh result under the job's key (the legacy file goes); None where it cannot be."""
-    from emfac.trainer import atomic_write
+    from emfac.run_files import atomic_write
 
     given = Path(result.get("run_dir") or "-")
     # relative to the store, as given (legacy paths: absolute or relative to where the
@@ -362,7 +364,8 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
     """
     from tqdm import tqdm
 
-    from emfac.trainer import Interrupted, atomic_write
+    from emfac.run_files import atomic_write
+    from emfac.signals import Interrupted
 
     store_dir = Path(store_dir)
     store_dir.mkdir(parents=True, exist_ok=True)

@@ -513,7 +513,7 @@ def report(cfg, out: Path) -> None:
         Path(cfg.figures).mkdir(parents=True, exist_ok=True)
         plot_curves(groups, Path(cfg.figures) / "results_curves.png")
     if cfg.docs:
-        from emfac.trainer import atomic_write
+        from emfac.run_files import atomic_write
 
         for md in doc_files(Path(cfg.docs)):
             old = md.read_text()

@@ -1,6 +1,7 @@
 """EMFAC's representation loss: trains E_a, D_s (Eq. L1) and f_att, D_R (Eq. L2) from replay.
 
-``RepresentationLoss(components)`` is an ``nn.Module`` with its own Adam optimiser:
+``RepresentationLoss(components)`` is an ``nn.Module`` with its own Adam optimiser (the
+modules it trains belong to whoever made them: the EMFAC learner, which saves them):
 
 * ``losses(td)`` -> ``{"loss_state_decoder": L1, "loss_reward_decoder": L2}`` (with grad);
 * ``forward(td)`` / ``__call__``: one optimiser step on L1 + L2 unless frozen, returns the
@@ -12,9 +13,8 @@ It reads a replay sample: ``("defenders", "observation")``, ``("defenders", "act
 type is read back from the observation. Its optimiser state and step count travel in its
 ``state_dict()`` (``get_extra_state``).
 
-Registered as ``AUX_LOSSES["emfac_representation"]``: the trainer calls it with the same
-minibatch right after each RL update (Algorithm 1's alternation), so no trainer change is
-needed beyond importing this module.
+The EMFAC learner (``emfac/learners/emfac.py``) calls it with the same minibatch right after
+each RL update (Algorithm 1's alternation).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from emfac.modules.attention import WEIGHTS, attention_reward_loss
+from emfac.modules.attention import _SharedRef, attention_reward_loss
 from emfac.modules.emfac_critic_inputs import EMFACComponents
 from emfac.modules.high_level_action import ACTION, OBS, mean_over_neighbours
 
@@ -54,7 +54,7 @@ class RepresentationLoss(nn.Module):
                  train_attention: bool = True, huber_delta: float = 1.0, on_freeze=None,
                  obs_key=OBS, action_key=ACTION, next_obs_key=NEXT_OBS, reward_key=NEXT_REWARD):
         super().__init__()
-        self.components = components
+        self._components = _SharedRef(components)
         self.freeze_after = None if freeze_after is None else int(freeze_after)
         self.every = max(1, int(every))
         self.train_encoder, self.train_attention = bool(train_encoder), bool(train_attention)
@@ -72,6 +72,10 @@ class RepresentationLoss(nn.Module):
         self.calls = 0
         if self.frozen:
             self.freeze()
+
+    @property
+    def components(self) -> EMFACComponents:
+        return self._components.obj
 
     @property
     def frozen(self) -> bool:
@@ -140,26 +144,4 @@ class RepresentationLoss(nn.Module):
             self.freeze()
 
 
-def emfac_representation(trainer) -> RepresentationLoss:
-    """The trainer's aux-loss factory: ``(trainer) -> callable(td) -> dict``.
-
-    Uses the run's :class:`EMFACComponents` created by the EMFAC critic-input builder
-    (``trainer.info["emfac"]``), or creates it (then nothing in the critic uses it).
-    """
-    comps = EMFACComponents.get_or_create(trainer.info, trainer.cfg)
-    o = comps.options
-
-    def store_frozen_attention():
-        # f_att no longer changes: its top-k weights are a fixed function of a stored
-        # observation, so the replay computes them once per frame instead of twice per update
-        if comps.uses_attention and o["cache_frozen_attention"]:
-            trainer.buffer.add_obs_feature(WEIGHTS, lambda f: comps.topk_weights(f.get(OBS)))
-
-    return RepresentationLoss(
-        comps, lr=float(o["lr"]), freeze_after=o["freeze_after"], every=int(o["every"]),
-        train_encoder=True, train_attention=comps.uses_attention,
-        huber_delta=float(o["huber_delta"]), on_freeze=store_frozen_attention,
-    )
-
-
-__all__ = ["RepresentationLoss", "emfac_representation"]
+__all__ = ["RepresentationLoss"]

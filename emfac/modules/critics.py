@@ -10,8 +10,11 @@ from emfac.registry import CRITIC_INPUTS
 STATE_ACTION_VALUE = ("defenders", "state_action_value")
 
 
-def make_qvalue(info: dict, cfg) -> TensorDictSequential:
-    builder = CRITIC_INPUTS.get_or_raise(cfg.algo.critic_input)(info, cfg)
+def make_qvalue(info: dict, cfg, builder=None) -> TensorDictSequential:
+    """The recipe's critic: its input builder (``algo.critic_input``, or ``builder`` when the
+    learner made it) and a per-agent MLP writing ``STATE_ACTION_VALUE`` ``(*B, n, 1)``."""
+    if builder is None:
+        builder = CRITIC_INPUTS.get_or_raise(cfg.algo.critic_input)(info, cfg)
     mlp = make_mlp(
         cfg.algo.mlp, info["n_agents"], builder.out_dim, 1,
         hidden=list(cfg.algo.hidden), activation=cfg.algo.activation,

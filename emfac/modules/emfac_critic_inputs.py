@@ -1,14 +1,14 @@
 """EMFAC critic-input builders and the per-run container of the representation modules.
 
-One :class:`EMFACComponents` is created per run (``EMFACComponents.get_or_create(info, cfg)``
-stores it in the trainer's ``info`` dict under ``"emfac"``) and is shared by
+One :class:`EMFACComponents` is created per run by the EMFAC learner
+(``emfac/learners/emfac.py``), which owns it (a registered submodule, saved with the learner),
+and is read by
 
 * the critic-input builder (``CRITIC_INPUTS["emfac"]`` and its ablations), which *reads* E_a and f_att
   without registering their parameters (so ``TD3Loss`` does not copy them into the critic's
   functional parameters, and the critic optimiser never sees them), and
-* the representation loss (``AUX_LOSSES["emfac_representation"]``,
-  ``emfac/losses/representation.py``), which *trains* E_a, D_s, f_att and D_R with its own
-  optimiser and freezes them after ``freeze_after`` updates.
+* the representation loss (``emfac/losses/representation.py``), which *trains* E_a, D_s,
+  f_att and D_R with its own optimiser and freezes them after ``freeze_after`` updates.
 
 Every builder writes ``("defenders", "critic_input")`` = ``[s_i or s_hat_i, own, ma_i]`` of
 shape ``(*B, n, obs_dim + d + h)`` (h = ``high_action_dim``, d = 2), where ``own`` is the raw
@@ -44,6 +44,7 @@ import torch
 from omegaconf import OmegaConf
 from torch import nn
 
+from emfac.errors import RecipeError
 from emfac.modules.attention import (
     WEIGHTS,
     AgentAttention,
@@ -122,12 +123,6 @@ class EMFACComponents(nn.Module):
         o = emfac_config(cfg)
         return cls(info["n_agents"], info["obs_dim"], info["action_dim"], info.get("obs_layout"),
                    env_far_distance(info), **o)
-
-    @staticmethod
-    def get_or_create(info: dict, cfg=None) -> EMFACComponents:
-        if info.get("emfac") is None:
-            info["emfac"] = EMFACComponents.from_info(info, cfg)
-        return info["emfac"]
 
     @property
     def layout(self) -> dict:
@@ -238,12 +233,21 @@ VARIANTS = {
 }
 
 
-def make_builder(name: str, info: dict, cfg=None) -> EMFACCriticInput:
+def require_components(name: str, components):
+    if components is None:
+        raise RecipeError(f"critic input {name!r} reads EMFAC's representation modules, which "
+                          f"the EMFAC learners own: use it with algo.name emfac or one of its "
+                          f"ablations (emfac.registry.LEARNERS)")
+    return components
+
+
+def make_builder(name: str, info: dict, cfg=None, components=None) -> EMFACCriticInput:
+    """The EMFAC critic input ``name`` on the learner's ``components``."""
     ws, wa = VARIANTS[name]
-    return EMFACCriticInput(EMFACComponents.get_or_create(info, cfg), ws, wa)
+    return EMFACCriticInput(require_components(name, components), ws, wa)
 
 
-# the CRITIC_INPUTS factories (emfac.registry): (info, cfg) -> builder
+# the CRITIC_INPUTS factories (emfac.registry): (info, cfg, components) -> builder
 emfac_input = partial(make_builder, "emfac")
 emfac_wo_att_s_input = partial(make_builder, "emfac_wo_att_s")
 emfac_wo_att_a_input = partial(make_builder, "emfac_wo_att_a")
@@ -255,4 +259,5 @@ __all__ = [
     "EMFACCriticInput",
     "emfac_config",
     "make_builder",
+    "require_components",
 ]

@@ -19,8 +19,8 @@ The mean actions are built from *detached* actions by default (``detach_mean_act
 no gradient to the other agents' actors (mean-field AC: each actor follows its own Q with the
 others' mean action given).
 
-``AUX_LOSSES["attention_representation"]`` trains f_att and D_R only (Eq. L2 of EMFAC) for
-``mtmf_attention``; the high-level action encoder is not used there.
+For ``mtmf_attention`` the EMFAC learner's ``attention_representation`` trains f_att and D_R
+only (Eq. L2 of EMFAC); the high-level action encoder is not used there.
 """
 from __future__ import annotations
 
@@ -130,9 +130,9 @@ class MultiTypeMeanFieldInput(CriticInputBuilder):
 class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
     """EMFAC w/o EMF: ``[s_hat_i, a_i, (ma_i^t(w), W_i^t)_t]`` with EMFAC's top-k attention.
 
-    Holds the run's :class:`EMFACComponents` by reference (its f_att is trained by
-    ``AUX_LOSSES["attention_representation"]``, never by the critic) and runs f_att without
-    grad, exactly as EMFAC's builders do.
+    Holds the EMFAC learner's :class:`EMFACComponents` by reference (its f_att is trained by
+    the learner's representation loss, never by the critic) and runs f_att without grad,
+    exactly as EMFAC's builders do.
     """
 
     def __init__(self, components, n_types: int = N_TYPES, detach_mean_action: bool = True):
@@ -160,11 +160,13 @@ class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
         return torch.cat([s_hat, action, block], -1)
 
 
-def make_attention_builder(info: dict, cfg=None) -> AttentionMultiTypeMeanFieldInput:
-    from emfac.modules.emfac_critic_inputs import EMFACComponents
+def make_attention_builder(info: dict, cfg=None, components=None
+                           ) -> AttentionMultiTypeMeanFieldInput:
+    """``CRITIC_INPUTS["mtmf_attention"]``: built by the EMFAC learner on its ``components``."""
+    from emfac.modules.emfac_critic_inputs import require_components
 
     o = mean_field_config(cfg)
-    return AttentionMultiTypeMeanFieldInput(EMFACComponents.get_or_create(info, cfg),
+    return AttentionMultiTypeMeanFieldInput(require_components("mtmf_attention", components),
                                             o["n_types"], o["detach_mean_action"])
 
 
@@ -172,21 +174,7 @@ def make_mean_field_builder(info: dict, cfg=None) -> MultiTypeMeanFieldInput:
     return MultiTypeMeanFieldInput.from_info(info, cfg)
 
 
-def attention_representation(trainer):
-    """f_att and D_R only (EMFAC's Eq. L2), with EMFAC's schedule (``algo.emfac.lr``,
-    ``freeze_after``, ``every``): the w/o-EMF ablation has no high-level action to learn."""
-    from emfac.losses.representation import RepresentationLoss
-    from emfac.modules.emfac_critic_inputs import EMFACComponents
-
-    comps = EMFACComponents.get_or_create(trainer.info, trainer.cfg)
-    o = comps.options
-    return RepresentationLoss(
-        comps, lr=float(o["lr"]), freeze_after=o["freeze_after"], every=int(o["every"]),
-        train_encoder=False, train_attention=True, huber_delta=float(o["huber_delta"]),
-    )
-
-
 __all__ = [
     "AttentionMultiTypeMeanFieldInput", "MultiTypeMeanFieldInput",
-    "attention_representation", "mean_field_config", "type_mean_actions",
+    "mean_field_config", "type_mean_actions",
 ]

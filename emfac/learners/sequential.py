@@ -2,8 +2,9 @@
 heterogeneous-agent update (Zhong et al., JMLR 2024; HARL's ``OffPolicyHARunner.train``).
 
 ``SequentialActorUpdate`` (``algo.actor_update: sequential``; ``sequential_fixed`` for the
-fixed order 0..n-1, HARL's ``fixed_order: True``) replaces the trainer's one joint actor step by
-n steps, one per defender, in a fresh random permutation at every actor update:
+fixed order 0..n-1, HARL's ``fixed_order: True``) is the HATD3 / HADDPG learner's actor step
+(``emfac/learners/hatd3.py``): n steps, one per defender, in a fresh random permutation at
+every actor update, where the other learners take one joint step:
 
 1. ``a = pi(o)`` for all agents with the current actors, one batched call, no grad;
 2. for ``k`` in the permutation: ``a[k] = pi_k(o_k)`` with grad (agent k's slice of the stacked
@@ -13,8 +14,8 @@ n steps, one per defender, in a fresh random permutation at every actor update:
    actor (no grad), for the agents that follow.
 
 Everything else (critic step, TD3's target smoothing per agent, policy delay, soft updates in
-the delayed step) is the trainer's and the loss's, so this file is the whole difference from
-MADDPG/MATD3.
+the delayed step) is the shared off-policy update's and the loss's, so this file and the team
+critic (``team_critic.py``) are the whole difference from MADDPG/MATD3.
 
 Shared actor (``algo.share_params=true``, HARL's ``share_param``, where every agent's actor
 is the same object): the same round, each step an Adam step of the one shared network on
@@ -22,11 +23,11 @@ agent k's rows, so the network takes n steps per round; the agents not yet updat
 round's first actions, as in HARL.
 
 Per-agent optimiser: the actors are stacked (one tensor per layer, agent on dim 0). The rule
-replaces the trainer's Adam by :class:`SlicewiseAdam`, whose ``step(agent=k)`` updates only
+makes its optimiser a :class:`SlicewiseAdam`, whose ``step(agent=k)`` updates only
 slice k of every parameter and of its moments, with one step counter per agent: exactly n
 independent ``torch.optim.Adam`` (HARL's one optimiser per actor), while the joint Adam would
-decay every agent's moments at every agent's step. It is an ``Optimizer``, so the trainer's
-checkpoint (``actor_opt.state_dict()``) carries it.
+decay every agent's moments at every agent's step. It is an ``Optimizer``, so the learner's
+checkpoint carries it.
 
 Cost: each agent step evaluates agent k's actor slice only and agent k's critic only (Q_k's
 slice of a per-agent critic, or the one team critic with its state part computed once per
@@ -36,10 +37,13 @@ simultaneous update on the same critic at 10-50 per side (docs/algorithms.md).
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDict
 from torch import nn
 
+from emfac.learners.base import clip_gradients, make_optimizer
+from emfac.learners.team_critic import TeamHead
 from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
-from emfac.modules.mlp import ACTIVATIONS, PerAgentLayerNorm, PerAgentLinear, PerAgentMLP
+from emfac.modules.mlp import PerAgentLayerNorm, PerAgentLinear, PerAgentMLP
 
 
 # -- slice-wise Adam ----------------------------------------------------------------------
@@ -132,34 +136,39 @@ def _actor_mlp(actor) -> nn.Module:
 
 # -- the sequential (heterogeneous-agent) update rule -------------------------------------
 class SequentialActorUpdate:
-    """HARL's sequential actor update over the trainer's stacked actors and its critic.
+    """HARL's sequential actor update over stacked actors and the learner's critic.
 
     Args:
-        trainer: the :class:`emfac.trainer.Trainer` (uses ``actor``, ``loss``, ``clip``,
-            ``cfg``, ``info``); its ``actor_opt`` is replaced by a :class:`SlicewiseAdam`.
+        actor: the stacked per-agent actor (a TensorDictModule writing ``ACTION``).
+        loss: the learner's :class:`emfac.losses.OffPolicyLoss` (its critic and its
+            ``actor_params``).
+        n_agents: n.
+        lr: the actors' learning rate.
+        action_penalty: ``algo.action_penalty`` (as :func:`emfac.losses.action_penalty`).
+        max_grad_norm: the gradient clip, or ``None``.
         fixed_order: ``True``: agents 0..n-1 every time; ``False``: ``torch.randperm`` (the
             global torch RNG, so checkpoint/resume reproduces the order) at every update.
 
-    Critic used for agent k: the first (Q1) of TD3's twin critics or DDPG's critic, with the
-    loss's detached parameters; agent k's own head ``Q_k`` of a per-agent critic
-    (``critic_input: global``: every agent's Q_k sees the global state and the joint action),
-    or the single output of a team critic (a critic whose value has no agent dim).
-    ``last_order`` holds the permutation of the last call (tests, logs).
+    ``optimizer``: a :class:`SlicewiseAdam` over the stacked actors (one Adam per agent), or
+    one Adam when the actor is shared. Critic used for agent k: the first (Q1) of TD3's twin
+    critics or DDPG's critic, with the loss's detached parameters; agent k's own head ``Q_k``
+    of a per-agent critic (``critic_input: global``: every agent's Q_k sees the global state
+    and the joint action), or the single output of a team critic (a critic whose value has
+    no agent dim). ``last_order`` holds the permutation of the last call (tests, logs).
     """
 
-    def __init__(self, trainer, fixed_order: bool = False):
-        self.t = trainer
+    def __init__(self, actor, loss, n_agents: int, lr: float, action_penalty: float = 0.0,
+                 max_grad_norm=None, fixed_order: bool = False):
+        self.actor, self.loss = actor, loss
         self.fixed_order = bool(fixed_order)
-        self.n = int(trainer.info["n_agents"])
-        self.actor_mlp = _actor_mlp(trainer.actor)
+        self.n = int(n_agents)
+        self.actor_mlp = _actor_mlp(actor)
         self.shared = bool(getattr(self.actor_mlp, "share_params", False))
-        if not self.shared:
-            # one Adam per agent slice (see SlicewiseAdam); replaces the joint Adam in place, so
-            # the trainer's checkpoints save and restore it unchanged
-            trainer.actor_opt = SlicewiseAdam(trainer.loss.actor_params, self.n,
-                                              lr=float(trainer.cfg.trainer.actor_lr))
-        self.opt = trainer.actor_opt
-        self.penalty = float(trainer.cfg.algo.action_penalty)  # as emfac.losses.action_penalty
+        # one Adam per agent slice (see SlicewiseAdam); a shared actor is one network
+        self.optimizer = (make_optimizer(loss.actor_params, lr) if self.shared
+                          else SlicewiseAdam(loss.actor_params, self.n, lr=float(lr)))
+        self.penalty = float(action_penalty)
+        self.max_grad_norm = max_grad_norm
         self.last_order: list[int] = []
 
     def order(self) -> list[int]:
@@ -170,19 +179,14 @@ class SequentialActorUpdate:
     # -- pieces (also used by tests) --------------------------------------------------------
     def actions(self, obs: torch.Tensor) -> torch.Tensor:
         """All agents' actions with the current actors, one batched call: ``(*B, n, act)``."""
-        return self.t.actor(self._td_obs(obs)).get(ACTION)
+        return self.actor(TensorDict({OBS: obs}, batch_size=obs.shape[:-2])).get(ACTION)
 
     def agent_action(self, obs: torch.Tensor, k: int) -> torch.Tensor:
         """Agent k's action from its own actor slice (or the shared actor), ``(*B, act)``."""
         return agent_forward(self.actor_mlp, obs[..., k, :], k, self.n)
 
-    def _td_obs(self, obs):
-        from tensordict import TensorDict
-
-        return TensorDict({OBS: obs}, batch_size=obs.shape[:-2])
-
     def _critic(self):
-        m = self.t.loss.module
+        m = self.loss.module
         if hasattr(m, "qvalue_network"):  # TD3: Q1 of the twin critics
             return m.qvalue_network, m.qvalue_network_params.detach()[0]
         return m.value_network, m.value_network_params.detach()  # DDPG
@@ -240,7 +244,6 @@ class SequentialActorUpdate:
         return lambda joint, k: self.agent_value(net, td, joint, k)
 
     def __call__(self, td) -> torch.Tensor:
-        t = self.t
         obs = td.get(OBS)
         order = self.order()
         self.last_order = order
@@ -255,120 +258,17 @@ class SequentialActorUpdate:
                 mixed = joint.clone()
                 mixed[..., k, :] = a_k
                 loss = -q(mixed, k).mean() + self.penalty * a_k.pow(2).mean()
-                self.opt.zero_grad(set_to_none=True)
+                self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                t.clip(t.loss.actor_params)
+                clip_gradients(self.loss.actor_params, self.max_grad_norm)
                 if self.shared:
-                    self.opt.step()
+                    self.optimizer.step()
                 else:
-                    self.opt.step(agent=k)
+                    self.optimizer.step(agent=k)
                 with torch.no_grad():
                     joint[..., k, :] = self.agent_action(obs, k)  # the updated policy's action
                 losses.append(loss.detach())
         return torch.stack(losses).mean()
 
 
-# -- HARL's one team critic -----------------------------------------------------------------
-TEAM_VALUE = "team_state_action_value"
-TEAM_REWARD, TEAM_DONE, TEAM_TERMINATED = "team_reward", "team_done", "team_terminated"
-TEAM_KEYS = {"state_action_value": TEAM_VALUE, "reward": TEAM_REWARD, "done": TEAM_DONE,
-             "terminated": TEAM_TERMINATED}
-
-
-class TeamHead(nn.Module):
-    """One critic MLP on the (agent-independent) critic input: ``(*B, n, D)`` -> ``(*B, 1)``.
-
-    The recipe's critic-input builder (``global``: global state and joint action) writes the
-    same row for every agent; the team critic reads row 0 once.
-    """
-
-    def __init__(self, in_dim: int, hidden, activation: str = "relu"):
-        super().__init__()
-        dims = [in_dim, *hidden, 1]
-        layers: list[nn.Module] = []
-        for i in range(len(dims) - 1):
-            layers.append(nn.Linear(dims[i], dims[i + 1]))
-            if i < len(dims) - 2:
-                layers.append(nn.ReLU() if activation == "relu" else ACTIVATIONS[activation]())
-        self.net = nn.Sequential(*layers)
-
-    def forward(self, x):
-        return self.net(x[..., 0, :])
-
-
-def team_qvalue(qvalue, cfg):
-    """HARL's single centralised critic, built around the recipe's critic-input builder."""
-    from tensordict.nn import TensorDictModule, TensorDictSequential
-
-    builder = qvalue[0]
-    if not isinstance(builder, GlobalStateJointAction):
-        from emfac.recipes import RecipeError
-
-        raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global or "
-                          f"global_obs (the same input for every agent), got "
-                          f"{cfg.algo.critic_input!r}")
-    # one critic for the team: every actor follows dQ/da_i of that one Q, so the actor step
-    # keeps the gradient of every slot of the joint action (MADDPG's per-critic masking is
-    # for one critic per agent)
-    builder.own_action_gradient = False
-    head = TeamHead(builder.out_dim, list(cfg.algo.hidden), cfg.algo.activation)
-    return TensorDictSequential(builder, TensorDictModule(head, [CRITIC_INPUT], [TEAM_VALUE]))
-
-
-def add_team_targets(td):
-    """The team transition, as HARL's shared reward: r = mean_i r_i, done / terminated when
-    every defender is (a spent defender gets reward 0, so the mean counts it as 0)."""
-    nxt = td.get("next")
-    nxt.set(TEAM_REWARD, nxt.get(("defenders", "reward")).mean(-2))
-    nxt.set(TEAM_DONE, nxt.get(("defenders", "done")).all(-2))
-    nxt.set(TEAM_TERMINATED, nxt.get(("defenders", "terminated")).all(-2))
-    return td
-
-
-def _team_offpolicy(loss, value_loss, actor_loss, critic_name, cfg):
-    from emfac.losses import offpolicy
-
-    return offpolicy(loss, lambda td: value_loss(add_team_targets(td)), actor_loss, critic_name,
-                     TEAM_KEYS, cfg, per_agent=False)
-
-
-def td3_team_loss(actor, qvalue, action_spec, cfg):
-    """TD3 with HARL's one team critic (twin): Q(s, a_1..a_n) on the mean defender reward.
-    Of the per-agent critic the trainer built (``qvalue``) only the input builder is used."""
-    from emfac.losses import TD3LossQ1Actor, with_critic_context
-
-    a, q = cfg.algo, team_qvalue(qvalue, cfg)
-    loss = TD3LossQ1Actor(
-        with_critic_context(actor, q), q, action_spec=action_spec,
-        num_qvalue_nets=a.num_qvalue_nets, policy_noise=a.policy_noise,
-        noise_clip=a.noise_clip, loss_function=a.loss_function,
-    )
-    loss.set_keys(action=ACTION)
-    return _team_offpolicy(loss, loss.value_loss, loss.actor_loss, "qvalue_network_params", cfg)
-
-
-def ddpg_team_loss(actor, qvalue, action_spec, cfg):
-    """DDPG with HARL's one team critic (see ``td3_team``)."""
-    from torchrl.objectives import DDPGLoss
-
-    from emfac.losses import with_critic_context
-
-    q = team_qvalue(qvalue, cfg)
-    loss = DDPGLoss(with_critic_context(actor, q), q, loss_function=cfg.algo.loss_function,
-                    delay_actor=True)
-    return _team_offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", cfg)
-
-
-def sequential_update(trainer) -> SequentialActorUpdate:
-    """HARL's update: the agents in a fresh random order each round."""
-    return SequentialActorUpdate(trainer, False)
-
-
-def sequential_fixed_update(trainer) -> SequentialActorUpdate:
-    """The agents always in index order."""
-    return SequentialActorUpdate(trainer, True)
-
-
-__all__ = ["SequentialActorUpdate", "SlicewiseAdam", "TeamHead", "add_team_targets",
-           "agent_forward", "ddpg_team_loss", "td3_team_loss", "team_qvalue"]
-
+__all__ = ["SequentialActorUpdate", "SlicewiseAdam", "agent_forward"]
