@@ -9,7 +9,7 @@ MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate
            "emfac.experiments.store_report", "emfac.modules.critic_inputs",
            "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval",
            "emfac.trainer", "emfac.learners.base", "emfac.learners.hatd3", "emfac.learners.emfac",
-           "emfac.learners.dagger"]
+           "emfac.learners.dagger", "emfac.losses.td3"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -159,16 +159,32 @@ def test_critic_input_shapes(name, n):
         assert torch.equal(x[..., S:][:, 0], td["defenders", "action"].flatten(-2))
 
 
-@pytest.mark.parametrize("algo", ["itd3", "matd3", "emfac", "hatd3"])
-def test_value_loss_equals_torchrl_td3_loss(algo):
-    """The builder-once value loss is TorchRL's TD3Loss.value_loss, number for number."""
-    from torchrl.objectives import TD3Loss
+def _stock_td3(m, tr):
+    """TorchRL's own TD3Loss with ``m``'s parameters, keys, mask and TD(0) target."""
+    from torchrl.objectives import TD3Loss, ValueEstimators
 
+    stock = TD3Loss(m.actor_network, m.qvalue_network, action_spec=tr.info["action_spec"],
+                    num_qvalue_nets=m.num_qvalue_nets, policy_noise=m.policy_noise,
+                    noise_clip=m.noise_clip, loss_function=m.loss_function)
+    stock.load_state_dict(m.state_dict())
+    k = m.tensor_keys
+    stock.set_keys(action=k.action, state_action_value=k.state_action_value, reward=k.reward,
+                   done=k.done, terminated=k.terminated)
+    stock.loss_mask_key = m.loss_mask_key
+    stock.make_value_estimator(ValueEstimators.TD0, gamma=tr.cfg.trainer.gamma)
+    return stock
+
+
+@pytest.mark.parametrize("algo", ["itd3", "matd3", "emfac", "hatd3"])
+def test_td3_losses_equal_torchrl_td3_loss(algo):
+    """The project's TD3 loss (critic input built once, Q1-only actor loss) is TorchRL's
+    TD3Loss, number for number: the value loss, its metadata and gradients, the actor loss."""
     team = ["algo.loss=td3_team", "algo.critic_input=global"] if algo == "hatd3" else []
-    tr = _trainer(algo, 3, team)
+    tr = _trainer(algo, 3, team + ["algo.mask_done_agents=true"] if not team else team)
     _fill(tr)
     m = tr.learner.loss.module
-    assert m._split_critic()
+    assert m.split
+    stock = _stock_td3(m, tr)
     td = tr.buffer.sample()
     if team:  # the team critic's targets
         from emfac.learners.team_critic import add_team_targets
@@ -176,17 +192,17 @@ def test_value_loss_equals_torchrl_td3_loss(algo):
     torch.manual_seed(5)
     ours, meta = m.value_loss(td)
     torch.manual_seed(5)
-    stock, stock_meta = TD3Loss.value_loss(m, td)
-    torch.testing.assert_close(ours, stock)
-    torch.testing.assert_close(meta["pred_value"], stock_meta["pred_value"])
-    torch.testing.assert_close(meta["next_state_value"], stock_meta["next_state_value"])
-    # and the gradients reaching the critic are the same
+    theirs, stock_meta = stock.value_loss(td)
+    torch.testing.assert_close(ours, theirs)
+    for key in ("pred_value", "next_state_value", "target_value"):
+        torch.testing.assert_close(meta[key], stock_meta[key])
     g1 = torch.autograd.grad(ours, list(m.qvalue_network_params.values(True, True)))
     torch.manual_seed(5)
-    g2 = torch.autograd.grad(TD3Loss.value_loss(m, td)[0],
-                             list(m.qvalue_network_params.values(True, True)))
-    for a, b in zip(g1, g2):
+    g2 = torch.autograd.grad(stock.value_loss(td)[0],
+                             list(stock.qvalue_network_params.values(True, True)))
+    for a, b in zip(g1, g2, strict=True):
         torch.testing.assert_close(a, b)
+    torch.testing.assert_close(m.actor_loss(td)[0], stock.actor_loss(td)[0])
 
 
 def test_a_checkpoint_of_another_recipe_is_refused_clearly():

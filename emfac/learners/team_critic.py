@@ -74,10 +74,10 @@ def _team_offpolicy(loss, value_loss, actor_loss, critic_name, cfg):
 def td3_team_loss(actor, qvalue, action_spec, cfg):
     """TD3 with HARL's one team critic (twin): Q(s, a_1..a_n) on the mean defender reward.
     Of the per-agent critic the trainer built (``qvalue``) only the input builder is used."""
-    from emfac.losses import TD3LossQ1Actor, with_critic_context
+    from emfac.losses import TwinCriticTD3Loss, with_critic_context
 
     a, q = cfg.algo, team_qvalue(qvalue, cfg)
-    loss = TD3LossQ1Actor(
+    loss = TwinCriticTD3Loss(
         with_critic_context(actor, q), q, action_spec=action_spec,
         num_qvalue_nets=a.num_qvalue_nets, policy_noise=a.policy_noise,
         noise_clip=a.noise_clip, loss_function=a.loss_function,

@@ -1,4 +1,5 @@
-"""Thin wrappers that configure TorchRL's TD3Loss / DDPGLoss for the ``defenders`` group.
+"""Thin wrappers that configure the TD3 loss (``emfac/losses/td3.py``, on TorchRL's public
+pieces) and TorchRL's DDPGLoss for the ``defenders`` group.
 
 Every wrapper returns an :class:`OffPolicyLoss`: the TorchRL loss module plus the two
 callables the trainer needs (``value_loss``, ``actor_loss``), the parameter groups, and the
@@ -11,11 +12,9 @@ from dataclasses import dataclass
 
 import torch
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs.utils import step_mdp
 from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
-from torchrl.objectives.utils import distance_loss
 
-from emfac.modules.critic_inputs import CriticInputBuilder
+from emfac.losses.td3 import TwinCriticTD3Loss
 from emfac.modules.critics import STATE_ACTION_VALUE
 from emfac.replay import ACTING_KEY
 
@@ -108,85 +107,10 @@ def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg,
     )
 
 
-class TD3LossQ1Actor(TD3Loss):
-    """TorchRL's TD3Loss, same losses, two costs removed (docs/trainer.md, profile):
-
-    * the actor loss evaluates only the first critic: TD3's actor maximises Q1 alone, and the
-      stock ``actor_loss`` runs (and backpropagates through) both twin critics to keep ``[0]``;
-    * the value loss runs the critic-input builder (``qvalue_network[0]``) once per step
-      outside the ``vmap`` over the twin critics. The stock loss expands the tensordict to
-      ``num_qvalue_nets`` copies and vmaps the whole critic, so the builder ran on every copy,
-      and the EMFAC builder's top-k and scatter have no batching rule (5x slower under vmap).
-      The builder has no parameters, so the twins see the same input either way.
-    """
-
-    def _make_vmap(self):
-        super()._make_vmap()
-        qnet = self.qvalue_network
-
-        def heads(td, params):  # the critic after its input builder
-            with params.to_module(qnet, preserve_module_state=False):
-                for module in qnet.module[1:]:
-                    td = module(td)
-                return td
-
-        self._vmap_qvalue_heads = torch.vmap(heads, (0, 0), randomness=self.vmap_randomness)
-
-    def _split_critic(self) -> bool:
-        q = self.qvalue_network
-        return (not self.deactivate_vmap and hasattr(q, "module")
-                and isinstance(q.module[0], CriticInputBuilder))
-
-    def _twin_values(self, td, params):
-        """``(num_qvalue_nets, *B, ...)`` state-action values of ``td`` under ``params``."""
-        td = self.qvalue_network.module[0](td.select(*self.qvalue_network.in_keys, strict=False))
-        td = td.expand(self.num_qvalue_nets, *td.batch_size)
-        return self._vmap_qvalue_heads(td, params).get(self.tensor_keys.state_action_value)
-
-    def value_loss(self, tensordict):
-        if not self._split_critic():
-            return super().value_loss(tensordict)
-        # TorchRL's TD3Loss.value_loss (0.15) with the critic input built once per step
-        weights = self._maybe_get_priority_weight(tensordict)
-        tensordict = tensordict.clone(False)
-        act = tensordict.get(self.tensor_keys.action)
-        noise = (torch.randn_like(act) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
-        with torch.no_grad():
-            next_td = step_mdp(tensordict).select(*self.actor_network.in_keys, strict=False)
-            with self.target_actor_network_params.to_module(self.actor_network,
-                                                            preserve_module_state=False):
-                next_td = self.actor_network(next_td)
-            next_action = (next_td.get(self.tensor_keys.action) + noise).clamp(
-                self.min_action, self.max_action)
-            next_td.set(self.tensor_keys.action, next_action)
-            next_q = self._twin_values(next_td, self.target_qvalue_network_params).squeeze(-1)
-        next_target_qvalue = next_q.min(0)[0]
-        tensordict.set(("next", self.tensor_keys.state_action_value),
-                       next_target_qvalue.unsqueeze(-1))
-        current_qvalue = self._twin_values(tensordict, self.qvalue_network_params).squeeze(-1)
-        target_value = self.value_estimator.value_estimate(tensordict).squeeze(-1)
-        td_error = (current_qvalue - target_value).pow(2)
-        loss_qval = distance_loss(current_qvalue, target_value.expand_as(current_qvalue),
-                                  loss_function=self.loss_function).sum(0)
-        metadata = {"td_error": td_error, "next_state_value": next_target_qvalue.detach(),
-                    "pred_value": current_qvalue.detach(), "target_value": target_value.detach()}
-        loss_qval = self._reduce_loss(loss_qval, tensordict=tensordict, weights=weights)
-        return loss_qval, metadata
-
-    def actor_loss(self, tensordict):
-        weights = self._maybe_get_priority_weight(tensordict)
-        td = tensordict.select(*self.actor_network.in_keys, strict=False)
-        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
-            td = self.actor_network(td)
-        td = td.select(*self.qvalue_network.in_keys, strict=False)
-        q1_params = self._cached_detach_qvalue_network_params[0]
-        with q1_params.to_module(self.qvalue_network, preserve_module_state=False):
-            q = self.qvalue_network(td).get(self.tensor_keys.state_action_value).squeeze(-1)
-        loss = self._reduce_loss(-q, tensordict=tensordict, weights=weights)
-        return loss, {"state_action_value_actor": q.detach()}
-
-
-def td3_loss(actor, qvalue, action_spec, cfg, cls=TD3LossQ1Actor) -> OffPolicyLoss:
+def td3_loss(actor, qvalue, action_spec, cfg, cls=None) -> OffPolicyLoss:
+    """TD3 on the project's :class:`TwinCriticTD3Loss` (``cls``: another loss class with
+    TorchRL's ``TD3Loss`` signature, such as ``TD3Loss`` itself)."""
+    cls = cls or TwinCriticTD3Loss
     a = cfg.algo
     loss = cls(
         with_critic_context(actor, qvalue), qvalue, action_spec=action_spec, num_qvalue_nets=a.num_qvalue_nets,
@@ -209,5 +133,5 @@ def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
     return offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", keys, cfg)
 
 
-__all__ = ["GROUP_KEYS", "OffPolicyLoss", "action_penalty", "ddpg_loss", "offpolicy",
-           "td3_loss"]
+__all__ = ["GROUP_KEYS", "OffPolicyLoss", "TwinCriticTD3Loss", "action_penalty", "ddpg_loss",
+           "offpolicy", "td3_loss"]
