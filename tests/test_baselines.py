@@ -205,6 +205,22 @@ def test_team_critic_is_one_network_on_the_team_reward():
     assert torch.isfinite(lc)
 
 
+def test_team_critic_takes_the_recipes_network_options():
+    team_keys = ["algo.loss=td3_team", "algo.critic_input=global"]
+    trainer = _trainer("hatd3_5v5", [*team_keys, "algo.input_norm=true", "algo.init=orthogonal"])
+    net = trainer.learner.loss.module.qvalue_network[1].module.net
+    assert isinstance(net[0], torch.nn.LayerNorm)
+    linears = [m for m in net if isinstance(m, torch.nn.Linear)]
+    w = linears[0].weight  # orthogonal rows (out < in) with gain sqrt 2: W W^T = 2 I
+    torch.testing.assert_close(w @ w.T, 2 * torch.eye(w.shape[0]), atol=1e-4, rtol=1e-4)
+    assert all(torch.equal(m.bias, torch.zeros_like(m.bias)) for m in linears)
+    # and the sequential update runs on it (the generic path: the first layer is the norm)
+    trainer.update(_batch(trainer, 16))
+    trainer.update(_batch(trainer, 16))
+    plain = _trainer("hatd3_5v5", team_keys).learner.loss.module.qvalue_network[1].module.net
+    assert isinstance(plain[0], torch.nn.Linear)
+
+
 # -- per-type mean actions --------------------------------------------------------------------
 def test_type_mean_actions_hand_computed():
     # 4 agents; type 3 has two members (0, 1), type 7 one member (2), type 5 one member (3),

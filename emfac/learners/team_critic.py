@@ -3,6 +3,8 @@ paper's setting): Q(s, a_1..a_n) on the mean defender reward, one critic for the
 """
 from __future__ import annotations
 
+import math
+
 from torch import nn
 
 from emfac.errors import RecipeError
@@ -20,18 +22,31 @@ class TeamHead(nn.Module):
     """One critic MLP on the (agent-independent) critic input: ``(*B, n, D)`` -> ``(*B, 1)``.
 
     The recipe's critic-input builder (``global``: global state and joint action) writes the
-    same row for every agent; the team critic reads row 0 once.
+    same row for every agent; the team critic reads row 0 once. The recipe's network options
+    apply as to the per-agent critics: ``input_norm`` (a LayerNorm on the input) and
+    ``init=orthogonal`` (hidden gain sqrt 2, output gain 1, zero biases). ``type_input`` adds
+    nothing here, as for every critic on the global state: the state holds each defender's
+    type and no single own type exists to one-hot.
     """
 
-    def __init__(self, in_dim: int, hidden, activation: str = "relu"):
+    def __init__(self, in_dim: int, hidden, activation: str = "relu", input_norm: bool = False,
+                 init: str = "default"):
         super().__init__()
         dims = [in_dim, *hidden, 1]
-        layers: list[nn.Module] = []
+        layers: list[nn.Module] = [nn.LayerNorm(in_dim)] if input_norm else []
+        linears = []
         for i in range(len(dims) - 1):
-            layers.append(nn.Linear(dims[i], dims[i + 1]))
+            linears.append(nn.Linear(dims[i], dims[i + 1]))
+            layers.append(linears[-1])
             if i < len(dims) - 2:
                 layers.append(nn.ReLU() if activation == "relu" else ACTIVATIONS[activation]())
         self.net = nn.Sequential(*layers)
+        if init == "orthogonal":
+            for k, lin in enumerate(linears):
+                nn.init.orthogonal_(lin.weight, gain=math.sqrt(2) if k < len(linears) - 1 else 1.0)
+                nn.init.zeros_(lin.bias)
+        elif init != "default":
+            raise ValueError(f"unknown algo.init {init!r}; known: default, orthogonal")
 
     def forward(self, x):
         return self.net(x[..., 0, :])
@@ -50,7 +65,8 @@ def team_qvalue(qvalue, cfg):
     # keeps the gradient of every slot of the joint action (MADDPG's per-critic masking is
     # for one critic per agent)
     builder.own_action_gradient = False
-    head = TeamHead(builder.out_dim, list(cfg.algo.hidden), cfg.algo.activation)
+    head = TeamHead(builder.out_dim, list(cfg.algo.hidden), cfg.algo.activation,
+                    input_norm=bool(cfg.algo.input_norm), init=cfg.algo.init)
     return TensorDictSequential(builder, TensorDictModule(head, [CRITIC_INPUT], [TEAM_VALUE]))
 
 
