@@ -130,7 +130,7 @@ def table(rows: list[dict]) -> str:
 
 def write_docs(text: str, path: Path = ROOT / "docs" / "performance.md",
                name: str = "pendulum_sb3") -> None:
-    from emfac.experiments.store_report import fill_blocks
+    from emfac.experiments.store_reading import fill_blocks
 
     doc = path.read_text()
     if f"<!-- peers:{name} -->" not in doc:

@@ -176,7 +176,7 @@ def cmd_summary(args) -> int:
 
 
 def cmd_clean(args) -> int:
-    from emfac.experiments.runner import clean_store
+    from emfac.experiments.job_store import clean_store
 
     return clean_store(Path(args.jobs), everything=args.all, dry_run=args.dry_run)
 

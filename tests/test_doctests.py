@@ -4,9 +4,10 @@ import importlib
 
 import pytest
 
-MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "emfac.evaluate",
+MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "perimeter_defense.observation",
+           "emfac.modules.neighbourhood", "emfac.evaluate",
            "emfac.losses.imitation", "emfac.extras", "emfac.recipes",
-           "emfac.experiments.store_report", "emfac.modules.critic_inputs",
+           "emfac.experiments.store_reading", "emfac.modules.critic_inputs",
            "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval",
            "emfac.trainer", "emfac.learners.base", "emfac.learners.hatd3", "emfac.learners.emfac",
            "emfac.learners.dagger", "emfac.losses.td3"]

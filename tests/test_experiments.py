@@ -284,8 +284,8 @@ def test_the_store_knows_what_each_result_is(tmp_path):
     of one configuration are one job; a result edited by hand is stale (never drawn, listed
     with the differing key, trained again); a result stored without its configuration is
     legacy, drawn only with legacy=true and labelled."""
+    from emfac.experiments.job_store import lookup, make_job
     from emfac.experiments.learning import job
-    from emfac.experiments.runner import lookup, make_job
 
     store = tmp_path / "store"
     common = ["budget=smoke", "workers=1", f"jobs={store}", "algos=[itd3]", "scales=[2]",
@@ -321,8 +321,8 @@ def test_the_store_knows_what_each_result_is(tmp_path):
 
 
 def test_a_legacy_result_whose_run_folder_shows_its_configuration_is_adopted(tmp_path):
+    from emfac.experiments.job_store import lookup
     from emfac.experiments.learning import job
-    from emfac.experiments.runner import lookup
 
     store = tmp_path / "store"
     run_experiment("main_results", ["budget=smoke", "workers=1", f"jobs={store}",

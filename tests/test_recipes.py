@@ -47,7 +47,7 @@ def test_paper_hyperparameters_are_one_override_away(algo):
 
 @pytest.mark.parametrize("algo", ["itd3", "hatd3", "emfac"])
 def test_paper_switch_is_exactly_the_paper_overrides(algo):
-    from emfac.experiments.runner import training_config
+    from emfac.experiments.job_store import training_config
     from emfac.recipes import paper_overrides
 
     recipe = f"{algo}_20v20"

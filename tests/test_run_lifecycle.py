@@ -302,7 +302,8 @@ SLOW_EXPERIMENT = """
 import sys
 from pathlib import Path
 from emfac.experiments import experiment
-from emfac.experiments.runner import Job, run_jobs
+from emfac.experiments.job_store import Job
+from emfac.experiments.runner import run_jobs
 from emfac.cli import main
 
 TINY = {tiny!r}

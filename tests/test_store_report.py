@@ -9,15 +9,10 @@ import numpy as np
 import pytest
 
 from emfac.experiments import ExperimentError
-from emfac.experiments.runner import training_config
-from emfac.experiments.store_report import (
-    Stats,
-    doc_files,
-    fill_blocks,
-    make_report,
-    read_store,
-    setting_of,
-)
+from emfac.experiments.job_store import training_config
+from emfac.experiments.stats import Stats
+from emfac.experiments.store_reading import fill_blocks, read_store, setting_of
+from emfac.experiments.store_report import doc_files, make_report
 
 ROOT = Path(__file__).resolve().parents[1]
 STORE = ROOT / "results" / "jobs"

@@ -14,7 +14,7 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
   ``<out>/jobs`` when ``out`` is given);
 - ``add_runs``: folders of finished ``emfac train`` runs to store as the results of the jobs
   whose configuration they have (one torch thread, the same keys on everything trained), so
-  a run trained by hand is not trained again (``emfac.experiments.runner.add_runs``);
+  a run trained by hand is not trained again (``emfac.experiments.job_store.add_runs``);
 - ``legacy``: ``true`` draws the store's legacy results (stored before results recorded their
   configuration), labelled ``(legacy)``, instead of training their jobs again;
 - the experiment's own keys (see each experiment's ``DEFAULTS``).
@@ -91,12 +91,19 @@ def run_experiment(name: str, overrides: Sequence[str] = ()) -> Path:
     return out
 
 
-MODULES = ("analysis", "deployment", "learning", "nash_experiments", "store_report")
+MODULES = ("analysis", "deployment", "learning", "levers", "nash_experiments", "store_report")
 
 
 def _load_all() -> None:
     # they register themselves
-    from . import analysis, deployment, learning, nash_experiments, store_report  # noqa: F401
+    from . import (  # noqa: F401
+        analysis,
+        deployment,
+        learning,
+        levers,
+        nash_experiments,
+        store_report,
+    )
 
 
 def list_experiments() -> list[tuple[str, str]]:

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .job_store import Job, add_runs, config_difference, lookup, make_job
 from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
-from .runner import Job, add_runs, config_difference, lookup, make_job, run_jobs
+from .runner import run_jobs
 
 # the paper's Section V-B algorithms, and EMFAC w/o EMF so that one grid holds every baseline
 PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
@@ -382,141 +383,6 @@ def ablation(cfg, out: Path) -> None:
     save_png(fig, out / "ablation.png")
     write_markdown(out / "summary.md", _summary(f"Ablation at {scale}v{scale}", cfg, final,
                                                 _COLS, "![ablation](ablation.png)", missing))
-
-
-# The learning levers, each one change from the recipe as it is (``base``), measured at an
-# equal budget of updates (docs/learning.md, "Levers"). A lever is data: its overrides.
-LEVERS = {
-    "base": (),
-    "paper_obs": ("env.kwargs.obs_turn_rate=false",),  # the paper's observation
-    "turn_rate": ("env.kwargs.obs_turn_rate=true",),   # the default: base, spelt out
-    "target_features": ("env.kwargs.obs_extra_target_features=true",),
-    "turn_rate_target": ("env.kwargs.obs_turn_rate=true",
-                         "env.kwargs.obs_extra_target_features=true"),
-    "mask_done": ("algo.mask_done_agents=true",),
-    "turn_rate_mask": ("env.kwargs.obs_turn_rate=true", "algo.mask_done_agents=true"),
-    "batch_512": ("trainer.batch_size=512",),
-    "updates_x2": ("trainer.updates_per_batch=128",),
-    # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
-    # than d_safe per step): the success and collision rates stay the measures
-    "collision_x10": ("env.kwargs.reward_collision=-0.3",),
-    # an asymmetric critic: the own observation and action and the simulator's state (the
-    # attackers' velocities among it); the actor reads what it read
-    "asymmetric_critic": ("algo.critic_input=local_state",),
-}
-_LENGTHS = {"length_x2": 2, "length_x4": 4}  # the budget's frames times this
-_CONTROL_COLS = [f"success_{c}_mean" for c in
-                 ("missile_agile", "missile_sluggish", "acceleration", "velocity")]
-
-
-def _lever_overrides(name: str, budget: str) -> tuple[str, ...]:
-    """The overrides of a lever, or of levers joined by ``+`` (``turn_rate+length_x4``)."""
-    if "+" in name:
-        return tuple(o for part in name.split("+") for o in _lever_overrides(part, budget))
-    if name in _LENGTHS:
-        return (f"trainer.total_frames={_LENGTHS[name] * BUDGETS[budget]['frames']}",)
-    if name not in LEVERS:
-        raise ExperimentError(f"unknown lever {name!r}; known: {sorted([*LEVERS, *_LENGTHS])}")
-    return LEVERS[name]
-
-
-@experiment("levers", {"algos": ["itd3"], "levers": ["base", "turn_rate"], "seeds": None,
-                       "scale": 5})
-def levers(cfg, out: Path) -> None:
-    """One learning lever at a time (``LEVERS``) against the recipe as it is, at an equal
-    budget of updates: success, collisions and success per control variant.
-
-    ``algos``, ``levers``, ``seeds`` (default: the budget's) and ``scale`` pick the grid; the
-    ``base`` lever is main_results' job, so its stored runs are reused.
-    """
-    seeds = list(cfg.seeds or BUDGETS[cfg.budget]["seeds"])
-    scale = int(cfg.scale)
-    jobs = {}
-    for a in available(list(cfg.algos)):
-        for lv in cfg.levers:
-            for seed in seeds:
-                j = job(a, scale, seed, cfg.budget, extra=_lever_overrides(lv, cfg.budget),
-                        tag=lv)
-                jobs.setdefault(j.key, j)  # a lever that spells out the recipe is its base
-    # the top line and the paper's baseline on the same games (scripted: seconds)
-    for ref in available(["planner", "rule_based"]):
-        j = job(ref, scale, 0, cfg.budget, tag="reference")
-        jobs.setdefault(j.key, j)
-    jobs = list(jobs.values())
-    results, missing = _run(cfg, jobs, out)
-    tags = {j.key: j.tags for j in jobs}  # a stored base job carries main_results' tags
-    results = [{**r, "tags": tags[r["key"]]} for r in results]
-    rows = [{**r["tags"], **{k: r.get(k) for k in ("success_rate", "collision_rate",
-                                                   "test_reward", "wall_time_s", "frames",
-                                                   "updates")},
-             **{c[:-5]: r.get(c[:-5]) for c in _CONTROL_COLS}} for r in results]
-    final = _aggregate(rows, metrics=("test_reward", "success_rate", "collision_rate",
-                                      "wall_time_s", *(c[:-5] for c in _CONTROL_COLS)))
-    write_csv(out / "levers.csv", final)
-    curves = _curve_rows(results)
-    write_csv(out / "curves.csv", curves)
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for (algo, lever) in sorted({(c["algo"], c["setting"]) for c in curves}):
-        pts = defaultdict(list)
-        for c in curves:
-            if (c["algo"], c["setting"]) == (algo, lever):
-                pts[c["frames"]].append(c["eval_success_rate"])
-        xs = sorted(pts)
-        ax.plot(xs, [np.mean(pts[x]) for x in xs], marker=".", label=f"{algo} {lever}")
-    ax.set_xlabel("frames")
-    ax.set_ylabel("evaluation success (mean over seeds)")
-    ax.legend(fontsize=7)
-    save_png(fig, out / "levers.png")
-    cols = ["algo", "setting", "seeds", "success_rate_mean", "success_rate_std",
-            "collision_rate_mean", *_CONTROL_COLS]
-    write_markdown(out / "summary.md", _summary(f"Levers at {scale}v{scale}", cfg, final, cols,
-                                                "![levers](levers.png)", missing))
-
-
-# What the observation hides: the reference planners on what each observation carries
-OBSERVATIONS = {
-    "paper": ("env.kwargs.obs_turn_rate=false",),
-    "turn_rate": ("env.kwargs.obs_turn_rate=true",),
-    "turn_rate_target": ("env.kwargs.obs_turn_rate=true",
-                         "env.kwargs.obs_extra_target_features=true"),
-}
-PLANNERS = {  # name: (recipe algorithm, overrides, the observations it is played on)
-    "planner (privileged)": ("planner", (), ["paper"]),
-    "planner_obs (memory)": ("planner_obs", (), list(OBSERVATIONS)),
-    "planner_obs (memoryless)": ("planner_obs", ("algo.planner_memory=false",),
-                                 list(OBSERVATIONS)),
-    "rule_based": ("rule_based", (), ["paper"]),
-}
-
-
-@experiment("observation_split", {"scales": [5, 10, 20]})
-def observation_split(cfg, out: Path) -> None:
-    """The reference planners (``perimeter_defense.planner``) on the fixed evaluation games:
-    privileged, on the observation with a memory, and memoryless on the paper's observation
-    and with the own turn rate and the target features added. Success per control variant
-    shows which types each observation loses. Scripted: seconds per job."""
-    jobs = []
-    for scale in cfg.scales:
-        for name, (algo, ov, observations) in PLANNERS.items():
-            for o in observations:
-                jobs.append(job(algo, scale, 0, cfg.budget, extra=(*ov, *OBSERVATIONS[o]),
-                                tag=f"{name}|{o}"))
-    results, missing = _run(cfg, jobs, out)
-    tags = {j.key: j.tags for j in jobs}  # a stored rule_based job carries main_results' tags
-    rows = []
-    for r in results:
-        name, o = tags[r["key"]]["setting"].split("|")
-        rows.append({"scale": tags[r["key"]]["scale"], "policy": name, "observation": o,
-                     **{k: r.get(k) for k in ("success_rate", "collision_rate")},
-                     **{c[:-5]: r.get(c[:-5]) for c in _CONTROL_COLS}})
-    order = {j.tags["setting"]: i for i, j in enumerate(jobs)}
-    rows.sort(key=lambda r: (r["scale"], order[f"{r['policy']}|{r['observation']}"]))
-    write_csv(out / "observation_split.csv", rows)
-    cols = ["scale", "policy", "observation", "success_rate", "collision_rate",
-            *[c[:-5] for c in _CONTROL_COLS]]
-    write_markdown(out / "summary.md", _summary(
-        "What the observation hides: the reference planners", cfg, rows, cols, "", missing))
 
 
 def curves_from_run_dirs(run_dirs) -> tuple[list[dict], list[dict]]:

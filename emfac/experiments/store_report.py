@@ -20,44 +20,29 @@ the population standard deviation (numpy's ``std``, ``ddof=0``) stand beside the
 seeds the IQM equals the mean (a quarter of three runs trims none) and the bootstrap draws
 from ten distinct resamples: the intervals are wide, and they say so. Each group's bootstrap
 draws from its own seeded generator (a hash of its name), so the tables are the same on every
-machine and a new result changes only the rows it belongs to.
-
->>> block = "<!-- report:x -->\\nold\\n<!-- /report:x -->"
->>> fill_blocks("a\\n" + block + "\\nb\\n", {"x": "new\\n"})
-'a\\n<!-- report:x -->\\nnew\\n<!-- /report:x -->\\nb\\n'
+machine and a new result changes only the rows it belongs to (``stats.py``).
 """
 
 from __future__ import annotations
 
-import json
-import re
-import warnings
-import zlib
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from .learning import (
-    ABLATION_ALGOS,
-    BUDGETS,
-    LEVERS,
-    OBSERVATIONS,
-    PAPER_ALGOS,
-    budget_overrides,
-)
+from .learning import ABLATION_ALGOS, BUDGETS, PAPER_ALGOS
+from .levers import OBSERVATIONS
 from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
-from .runner import _differences, training_config
+from .stats import Stats, verdict
+from .store_reading import CONTROLS, fill_blocks, read_store, rows_of
 
 SCALES = (5, 10, 20)
 REFERENCES = ("planner", "planner_obs", "dagger")  # above the learners; rule_based below
 LEARNERS = [a for a in PAPER_ALGOS if a != "rule_based"] + [
     a for a in ABLATION_ALGOS if a not in PAPER_ALGOS]
 SCRIPTED = ("planner", "planner_obs", "rule_based")  # deterministic on the fixed games
-CONTROLS = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
 # names for override groups that are not learning levers (the planners' options)
-NAMED = {"memoryless": ("algo.planner_memory=false",)}
 # The paper's Table (ablation, 20 per side): success rate in percent, mean +- std
 PAPER_ABLATION = {"emfac": (65.75, 6.73), "emfac_wo_att_a": (62.50, 9.90),
                   "emfac_wo_emf": (57.75, 12.30), "emfac_wo_att_s": (45.13, 4.68),
@@ -70,169 +55,6 @@ PAPER_ORDERINGS = (("emfac", "emfac_wo_att_a"), ("emfac", "emfac_wo_emf"),
                    ("emfac", "emfac_wo_att_s"), ("emfac", "emfac_wo_att_as"),
                    ("emfac_wo_att_a", "emfac_wo_att_s"), ("emfac_wo_att_s", "emfac_wo_att_as"),
                    ("emfac_wo_emf", "mtmfac"))
-def fill_blocks(text: str, blocks: dict[str, str], prefix: str = "report") -> str:
-    """``text`` with the body of every ``<prefix>:<name>`` block (the lines between
-    ``<!-- <prefix>:<name> -->`` and ``<!-- /<prefix>:<name> -->``) replaced by
-    ``blocks[name]``; a block not in ``blocks`` is an error (a misspelt name would silently
-    stay old)."""
-    pattern = re.compile(rf"(<!-- {prefix}:(?P<name>[\w-]+) -->\n)(?P<body>.*?)"
-                         rf"(<!-- /{prefix}:(?P=name) -->)", re.DOTALL)
-
-    def body(m):
-        name = m.group("name")
-        if name not in blocks:
-            raise ExperimentError(f"unknown {prefix} block {name!r}; known: {sorted(blocks)}")
-        return m.group(1) + blocks[name] + m.group(4)
-
-    return pattern.sub(body, text)
-
-
-# --- reading the store ------------------------------------------------------------------------
-
-def read_store(store: Path) -> tuple[list[dict], list[str], list[str]]:
-    """``(fresh results, stale keys with the differing keys, legacy keys)`` of a job store."""
-    fresh, stale, legacy = [], [], []
-    for path in sorted(Path(store).glob("*.json")):
-        result = json.loads(path.read_text())
-        have = result.get("config")
-        if have is None:
-            legacy.append(path.stem)
-            continue
-        want = training_config(result["recipe"], result.get("overrides") or ())
-        diff = _differences(want, have)
-        if diff:
-            stale.append(f"{path.stem} ({', '.join(sorted(diff)[:4])})")
-        else:
-            fresh.append(result)
-    return fresh, stale, legacy
-
-
-def _split_recipe(recipe: str) -> tuple[str, int | None]:
-    """``(algorithm, defenders per side)``; None for a recipe of another environment."""
-    from emfac.recipes import SCALE_RE, split_name
-
-    algo, scale = split_name(recipe)
-    m = SCALE_RE.match(scale)
-    return algo, int(m.group(1)) if m else None
-
-
-def _budget(overrides: tuple[str, ...]) -> tuple[str | None, tuple[str, ...]]:
-    """The budget whose overrides a job's start with, and the overrides after them."""
-    for name in sorted(BUDGETS, key=lambda b: -len(BUDGETS[b]["overrides"])):
-        head = budget_overrides(name)
-        if overrides[:len(head)] == head:
-            rest = overrides[len(head):]
-            return name, tuple(o for o in rest if not o.startswith("seed="))
-    return None, overrides
-
-
-def _value(override: str):
-    import yaml
-
-    key, _, v = override.partition("=")
-    return key, yaml.safe_load(v) if v else None
-
-
-def setting_of(result: dict) -> tuple[str | None, str]:
-    """``(budget, setting)`` of a stored result: ``default`` when its configuration is its
-    recipe's at that budget, else the names of the override groups it adds (``LEVERS``,
-    ``NAMED``, the budget's length multiples), joined by ``+``, with any other override
-    spelt out."""
-    budget, extra = _budget(tuple(result.get("overrides") or ()))
-    if budget is None:
-        return None, " ".join(extra)
-    frames = BUDGETS[budget]["frames"]
-    base = training_config(result["recipe"], (*budget_overrides(budget),
-                                              f"seed={result['seed']}"))
-    if not _differences(base, result["config"]):
-        return budget, "default"
-
-    def changes(o: str) -> bool:  # what the default already is says nothing (turn rate)
-        key, value = _value(o)
-        return base.get(key, object()) != value
-
-    extra = [o for o in extra if changes(o)]
-    order = [*LEVERS, *NAMED]
-    groups = {name: [o for o in group if changes(o)]
-              for name, group in {**LEVERS, **NAMED}.items()}
-    names = []
-    # the largest group first; of equal groups the first listed (turn_rate_mask, spelt at
-    # the turn-rate default, is mask_done)
-    for name, group in sorted(groups.items(), key=lambda g: (-len(g[1]), order.index(g[0]))):
-        if group and all(o in extra for o in group):
-            names.append(name)
-            extra = [o for o in extra if o not in group]
-    for o in list(extra):
-        key, v = _value(o)
-        if key == "trainer.total_frames" and isinstance(v, int) and v % frames == 0:
-            names.append(f"length_x{v // frames}")
-            extra.remove(o)
-    names.sort(key=lambda n: order.index(n) if n in order else len(order))
-    return budget, "+".join([*names, *extra])
-
-
-def _rows(results: list[dict]) -> list[dict]:
-    rows = []
-    for r in results:
-        algo, scale = _split_recipe(r["recipe"])
-        budget, setting = setting_of(r)
-        rows.append({"algo": algo, "scale": scale, "seed": r["seed"], "budget": budget,
-                     "setting": setting, "key": r["key"],
-                     **{k: r.get(k) for k in ("success_rate", "collision_rate", "test_reward",
-                                              "updates", "wall_time_s")},
-                     **{c: r.get(f"success_{c}") for c in CONTROLS},
-                     "_curve": r.get("curve") or []})
-    return rows
-
-
-# --- statistics (rliable) ---------------------------------------------------------------------
-
-class Stats:
-    """rliable's interval estimates with one seeded generator per named group."""
-
-    def __init__(self, reps: int):
-        from emfac.extras import require
-
-        library = require("rliable.library", "the results report's statistics")
-        self.reps, self.library = reps, library
-        self.metrics = require("rliable.metrics", "the results report's statistics")
-
-    def _estimate(self, name, scores, fn):
-        seed = zlib.crc32(name.encode())
-        # rliable's StratifiedBootstrap draws from numpy's global generator, whatever
-        # random_state says: seed both, and give the global one back as it was
-        state = np.random.get_state()
-        np.random.seed(seed)
-        try:
-            with warnings.catch_warnings():  # arch: random_state is deprecated (honoured)
-                warnings.simplefilter("ignore")
-                point, ci = self.library.get_interval_estimates(
-                    {name: scores}, fn, reps=self.reps, random_state=np.random.RandomState(seed))
-        finally:
-            np.random.set_state(state)
-        return float(np.ravel(point[name])[0]), tuple(float(c) for c in np.ravel(ci[name]))
-
-    def iqm(self, name: str, values) -> tuple[float, tuple[float, float] | None]:
-        x = np.asarray(values, dtype=float)[:, None]
-        if len(x) < 2:
-            return float(x.mean()), None
-        return self._estimate(name, x, lambda s: np.array([self.metrics.aggregate_iqm(s)]))
-
-    def improvement(self, name: str, xs, ys) -> tuple[float, tuple[float, float]] | None:
-        """P(X > Y) over pairs of runs, with its interval; None below two runs each."""
-        if len(xs) < 2 or len(ys) < 2:
-            return None
-        x, y = (np.asarray(v, dtype=float)[:, None] for v in (xs, ys))
-        return self._estimate(name, (x, y), self.metrics.probability_of_improvement)
-
-
-def _verdict(p) -> str:
-    if p is None:
-        return "-"
-    lo, hi = p[1]
-    return "ahead" if lo > 0.5 else "behind" if hi < 0.5 else "not separated"
-
-
 def _groups(rows, budget):
     out = defaultdict(list)
     for r in rows:
@@ -298,7 +120,7 @@ def defaults_block(groups, stats, budget) -> str:
             updates = np.mean([r["updates"] or 0 for r in rs])
             lines.append([_label(algo), len(rs), _iqm_cell(stats, f"{budget}/{scale}/{algo}", v),
                           _mean_std(v), f"{np.mean([r['collision_rate'] for r in rs]):.4f}",
-                          _p_cell(p), _verdict(p),
+                          _p_cell(p), verdict(p),
                           f"{int(updates):,}".replace(",", " ") if updates else "-",
                           f"{np.mean([r['wall_time_s'] or 0 for r in rs]) / 60:.0f}"
                           if updates else "-"])
@@ -340,7 +162,7 @@ def levers_block(groups, stats, budget) -> str:
         lines.append([f"{scale}v{scale}", algo, setting, len(rs),
                       _iqm_cell(stats, f"{budget}/{scale}/{algo}/{setting}", v), _mean_std(v),
                       f"{np.mean([r['collision_rate'] for r in rs]):.4f}", delta, _p_cell(p),
-                      _verdict(p)])
+                      verdict(p)])
     return _table(["scale", "algorithm", "setting", "runs", "success IQM [95% CI]",
                    "success mean ± std", "collisions", "Δ mean against default",
                    "P(> default) [95% CI]", "against default"], lines) if lines else "(none)\n"
@@ -390,7 +212,7 @@ def ablation_block(groups, stats, budget, scale=20) -> str:
     for x, y in PAPER_ORDERINGS:
         p = stats.improvement(f"{budget}/{scale}/{x}>{y}", at[x], at[y])
         holds = {"ahead": "holds", "behind": "reversed", "not separated": "not separated",
-                 "-": "not trained (2 runs each needed)"}[_verdict(p)]
+                 "-": "not trained (2 runs each needed)"}[verdict(p)]
         orders.append([f"{ABLATION_NAMES[x]} > {ABLATION_NAMES[y]}", _p_cell(p), holds])
     return (_table(["variant", "paper (mean ± std over its seeds)", "runs",
                     "success IQM [95% CI]", "success mean ± std"], lines)
@@ -473,7 +295,7 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
     if not Path(store).is_dir():
         raise ExperimentError(f"no job store at {store}")
     fresh, stale, legacy = read_store(Path(store))
-    rows = _rows(fresh)
+    rows = rows_of(fresh)
     groups = _groups(rows, budget)
     stats = Stats(reps)
     blocks = {

@@ -6,7 +6,14 @@ environments. The only per-environment loop is the Hungarian assignment at reset
 (``scipy.optimize.linear_sum_assignment`` has no batched form).
 
 docs/environment.md describes the geometry, the dynamics table, the wind, the observation
-layout with its indices, the reward, the outcome rules and the metrics.
+layout with its indices, the reward, the outcome rules and the metrics. The observation and
+the specs are in ``observation.py``, the attackers' plan in ``attackers.py``, the deployment
+faults in ``faults.py``.
+
+>>> env = PerimeterDefenseEnv(3, batch_size=(2,), seed=0)
+>>> td = env.rollout(4, break_when_any_done=False)
+>>> td["next", "defenders", "observation"].shape  # (games, steps, defenders, 9 + 3 * 2 + 3)
+torch.Size([2, 4, 3, 18])
 """
 
 from __future__ import annotations
@@ -15,66 +22,33 @@ import math
 
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .attackers import AttackerPlanning
 from .config import GameConfig
 from .dynamics import (
     N_TYPES,
-    VELOCITY,
     DynamicsParams,
     direction_angles,
     heading_vector,
     steer_towards,
     update_heading,
     update_velocity,
-    wrap_angle,
 )
+from .faults import DeploymentFaults
 from .nash import optimal_breach_point
+from .observation import (
+    ATTACKER_STATE_DIM,
+    DEFENDER_STATE_DIM,
+    GROUP,
+    ObservationMixin,
+    observation_layout,
+)
 from .wind import wind_increment
 
-GROUP = "defenders"
-SELF_DIM = 9
-OTHER_DIM = 3
-TARGET_DIM = 3
-EXTRA_DIM = 6
-TURN_RATE_DIM = 2
-DEFENDER_STATE_DIM = 13
-ATTACKER_STATE_DIM = 7
 
-
-def observation_layout(n_defenders: int, extra: bool = False,
-                       turn_rate: bool = False) -> dict[str, slice]:
-    """Slices of the per-defender observation vector.
-
-    ``self``: x, y, z, yaw, pitch, vx, vy, vz, type / 15; ``others``: (distance, relative pitch,
-    relative yaw) for each other defender j != i in index order, 3 floats each; ``target``:
-    (distance, relative pitch, relative yaw) of the assigned attacker; ``extra`` (only with
-    ``obs_extra_target_features``): the breach point minus own position, the attacker's velocity;
-    ``turn_rate`` (only with ``obs_turn_rate``): the own yaw and pitch rate over the type's
-    maximum rate.
-
-    >>> observation_layout(3, turn_rate=True)
-    {'self': slice(0, 9, None), 'others': slice(9, 15, None), 'target': slice(15, 18, None), 'turn_rate': slice(18, 20, None)}
-    """
-    o = SELF_DIM + OTHER_DIM * (n_defenders - 1)
-    layout = {
-        "self": slice(0, SELF_DIM),
-        "others": slice(SELF_DIM, o),
-        "target": slice(o, o + TARGET_DIM),
-    }
-    end = o + TARGET_DIM
-    if extra:
-        layout["extra"] = slice(end, end + EXTRA_DIM)
-        end += EXTRA_DIM
-    if turn_rate:
-        layout["turn_rate"] = slice(end, end + TURN_RATE_DIM)
-    return layout
-
-
-class PerimeterDefenseEnv(EnvBase):
+class PerimeterDefenseEnv(ObservationMixin, AttackerPlanning, DeploymentFaults, EnvBase):
     """Defenders (learners) against scripted Nash attackers around a hemisphere of radius R.
 
     Args:
@@ -132,66 +106,6 @@ class PerimeterDefenseEnv(EnvBase):
         self._allocate(E)
 
     # ------------------------------------------------------------------ specs and state
-    def _make_specs(self) -> None:
-        B, n, dev = self.batch_size, self.n_defenders, self.device
-        group = (*B, n)
-
-        def flag(shape):
-            return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
-
-        def real(shape):
-            return Unbounded(shape=shape, dtype=torch.float32, device=dev)
-
-        self.observation_spec = Composite(
-            {
-                GROUP: Composite(
-                    observation=real((*group, self.obs_dim)),
-                    dynamics_type=Categorical(N_TYPES, shape=group, dtype=torch.int64, device=dev),
-                    turn_rate=real((*group, 2)),
-                    breach_point=real((*group, 3)),
-                    intercepted=flag((*group, 1)),
-                    collided=flag((*group, 1)),
-                    shape=group,
-                    device=dev,
-                ),
-                "state": real((*B, self.state_dim)),
-                "success_rate": real((*B, 1)),
-                "collision_rate": real((*B, 1)),
-                "breaches": real((*B, 1)),
-                "episode_reward": real((*B, 1)),
-            },
-            shape=B,
-            device=dev,
-        )
-        self.action_spec = Composite(
-            {
-                GROUP: Composite(
-                    action=Bounded(-1.0, 1.0, shape=(*group, 2), dtype=torch.float32, device=dev),
-                    shape=group,
-                    device=dev,
-                )
-            },
-            shape=B,
-            device=dev,
-        )
-        self.reward_spec = Composite(
-            {GROUP: Composite(reward=real((*group, 1)), shape=group, device=dev)},
-            shape=B,
-            device=dev,
-        )
-        self.done_spec = Composite(
-            {
-                "done": flag((*B, 1)),
-                "terminated": flag((*B, 1)),
-                "truncated": flag((*B, 1)),
-                GROUP: Composite(
-                    done=flag((*group, 1)), terminated=flag((*group, 1)), shape=group, device=dev
-                ),
-            },
-            shape=B,
-            device=dev,
-        )
-
     def _allocate(self, E: int) -> None:
         n, m, dev = self.n_defenders, self.n_attackers, self.device
         z = lambda *s: torch.zeros(*s, device=dev)
@@ -218,19 +132,6 @@ class PerimeterDefenseEnv(EnvBase):
         self.loss_index = torch.zeros(E, dtype=torch.long, device=dev)
         self.gust_time = torch.full((E,), math.inf, device=dev)  # since the gust began (s)
         self.gust_dir = z(E, 2)
-
-    def _noise_columns(self) -> None:
-        """The observation's position, angle and yaw columns (the noise's targets)."""
-        n, L = self.n_defenders, self.obs_layout
-        o, t = L["others"].start, L["target"].start
-        others = [o + OTHER_DIM * k for k in range(n - 1)]
-        pos = [0, 1, 2, *others, t]
-        ang = [3, 4, *(c + 1 for c in others), *(c + 2 for c in others), t + 1, t + 2]
-        yaw = [3, *(c + 2 for c in others), t + 2]
-        dev = self.device
-        self._pos_cols = torch.tensor(pos, device=dev)
-        self._ang_cols = torch.tensor(sorted(ang), device=dev)
-        self._yaw_cols = torch.tensor(yaw, device=dev)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -312,27 +213,6 @@ class PerimeterDefenseEnv(EnvBase):
                     0, n, (k,), generator=self._fault_rng, device=self.device)
             else:
                 self.loss_index[idx] = cfg.defender_loss_index
-
-    def _assign(self, payoff: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Hungarian assignment per environment on cost = payoff (k, n, m).
-
-        Returns each defender's attacker (k, n) and each attacker's defender (k, m). With
-        unequal numbers, a defender left out takes the attacker of least payoff, and an
-        attacker left out plans against the defender of least payoff (the one that threatens
-        it most).
-        """
-        cost = payoff.detach().to("cpu", torch.float64).numpy()
-        k = cost.shape[0]
-        d_target = cost.argmin(axis=2)
-        a_defender = cost.argmin(axis=1)
-        for e in range(k):
-            rows, cols = linear_sum_assignment(cost[e])
-            d_target[e, rows] = cols
-            a_defender[e, cols] = rows
-        return (
-            torch.as_tensor(d_target, device=self.device),
-            torch.as_tensor(a_defender, device=self.device),
-        )
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -455,153 +335,7 @@ class PerimeterDefenseEnv(EnvBase):
         self.terminated |= ~self.a_alive.any(-1)
         return reward, pair
 
-    def _lose_defender(self) -> None:
-        """The configured defender of every game at ``defender_loss_step`` drops out."""
-        now = (self.steps == self.cfg.defender_loss_step) & ~self.terminated
-        if now.any():
-            lost = torch.zeros_like(self.d_lost)
-            lost[now, self.loss_index[now]] = True
-            lost &= ~self.d_done
-            self.d_lost |= lost
-            self.d_done |= lost
-
-    def _gust(self) -> torch.Tensor:
-        """The gusts' air velocity (E, 3) this step: a 1 - cos pulse of peak
-        ``wind_gust_speed`` and length ``wind_gust_duration``, started at ``wind_gust_rate``."""
-        cfg, E = self.cfg, self.n_envs
-        active = self.gust_time < cfg.wind_gust_duration
-        start = ~active & (
-            torch.rand(E, generator=self._fault_rng, device=self.device)
-            < cfg.wind_gust_rate * cfg.dt
-        )
-        angle = 2 * math.pi * torch.rand(E, generator=self._fault_rng, device=self.device)
-        direction = torch.stack((angle.cos(), angle.sin()), -1)
-        self.gust_dir = torch.where(start.unsqueeze(-1), direction, self.gust_dir)
-        self.gust_time = torch.where(start, torch.zeros_like(self.gust_time),
-                                     self.gust_time) + cfg.dt
-        s = self.gust_time
-        on = s < cfg.wind_gust_duration
-        speed = torch.where(
-            on, 0.5 * cfg.wind_gust_speed * (1 - torch.cos(2 * math.pi * s / cfg.wind_gust_duration)),
-            torch.zeros_like(s))
-        return torch.cat((speed.unsqueeze(-1) * self.gust_dir, torch.zeros_like(s).unsqueeze(-1)), -1)
-
-    def _gather_attackers(self, x: torch.Tensor) -> torch.Tensor:
-        """Each defender's assigned attacker's entry of ``x`` (E, m, ...) -> (E, n, ...)."""
-        if x.dim() == 2:
-            return x.gather(1, self.d_target)
-        return x.gather(1, self.d_target.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
-
-    def _replan(self, alive: torch.Tensor) -> None:
-        ty = self.a_defender
-        d_pos = self.d_pos.gather(1, ty.unsqueeze(-1).expand(-1, -1, 3))
-        d_speed = self.params.speed[self.d_type.gather(1, ty)]
-        breach, _ = optimal_breach_point(
-            d_pos, self.a_pos, self.cfg.radius, self.cfg.attacker_speed, d_speed
-        )
-        d_live = ~self.d_done.gather(1, ty)
-        self.a_breach = torch.where((alive & d_live).unsqueeze(-1), breach, self.a_breach)
-
     # ------------------------------------------------------------------ observation
-    def _pair_features(self) -> dict[str, torch.Tensor]:
-        """Every defender's view of the others: (E, n, n - 1), the others in index order.
-
-        ``distance``, and ``live``, whether the other is still flying; the offsets ``x``,
-        ``y``, ``z`` and ``horizontal`` from which :meth:`_pair_angles` gives the bearings.
-        The coordinate differences are cut to the off-diagonal before the trigonometry, which
-        is most of the step's work (bench: 2 atan2 and 2 hypot per ordered pair); the
-        collisions need the distances every simulation step, the observation the angles only
-        once per action (``action_repeat`` steps).
-        """
-        x, y, z = (_off_diagonal(c.unsqueeze(1) - c.unsqueeze(2)) for c in self.d_pos.unbind(-1))
-        horizontal = torch.hypot(x, y)
-        return {"distance": torch.hypot(horizontal, z), "x": x, "y": y, "z": z,
-                "horizontal": horizontal, "live": self._others_of(~self.d_done)}
-
-    def _pair_angles(self, pair: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(pitch, yaw)`` of the others relative to the viewer's heading, (E, n, n - 1)."""
-        yaw = wrap_angle(torch.atan2(pair["y"], pair["x"]) - self.d_yaw.unsqueeze(-1))
-        pitch = torch.atan2(pair["z"], pair["horizontal"]) - self.d_pitch.unsqueeze(-1)
-        return pitch, yaw
-
-    def _others_of(self, flag: torch.Tensor) -> torch.Tensor:
-        """(E, n) per-defender flags -> (E, n, n - 1): row i holds the others' flags."""
-        n = self.n_defenders
-        return _off_diagonal(flag.unsqueeze(1).expand(-1, n, n))
-
-    def _observation(self, pair: dict[str, torch.Tensor]) -> torch.Tensor:
-        E, n, L = self.n_envs, self.n_defenders, self.obs_layout
-        obs = torch.empty(E, n, self.obs_dim, device=self.device)
-        own = obs[..., L["self"]]
-        own[..., 0:3] = self.d_pos
-        own[..., 3] = self.d_yaw
-        own[..., 4] = self.d_pitch
-        own[..., 5:8] = self.d_vel
-        own[..., 8] = self.d_type / (N_TYPES - 1)
-        if n > 1:
-            others = obs[..., L["others"]].unflatten(-1, (n - 1, OTHER_DIM))
-            for k, value in enumerate((pair["distance"], *self._pair_angles(pair))):
-                others[..., k] = value
-            if self.d_done.any():
-                gone = self._others_of(self.d_done)  # status now, after this step's outcomes
-                for k, fill in enumerate((self.cfg.obs_far_distance, 0.0, 0.0)):
-                    others[..., k].masked_fill_(gone, fill)
-        to_target = self._gather_attackers(self.a_pos) - self.d_pos
-        t_yaw, t_pitch = direction_angles(to_target)
-        target = obs[..., L["target"]]
-        target[..., 0] = to_target.norm(dim=-1)
-        target[..., 1] = t_pitch - self.d_pitch
-        target[..., 2] = wrap_angle(t_yaw - self.d_yaw)
-        if "extra" in L:
-            extra = obs[..., L["extra"]]
-            extra[..., 0:3] = self._gather_attackers(self.a_breach) - self.d_pos
-            extra[..., 3:6] = self._gather_attackers(self.a_vel)
-        if "turn_rate" in L:
-            omega = self.params.omega_max[self.d_type].unsqueeze(-1)
-            has_rate = (omega > 0) & (self.params.paradigm[self.d_type] != VELOCITY).unsqueeze(-1)
-            obs[..., L["turn_rate"]] = torch.where(
-                has_rate, self.d_rate / omega.clamp_min(1e-6), torch.zeros_like(self.d_rate))
-        return obs
-
-    def _sense(self, obs: torch.Tensor, reset_idx: torch.Tensor | None) -> torch.Tensor:
-        """The observation as the defenders' sensors deliver it: noisy, then ``obs_latency``
-        steps late. A reset restarts the delay line of the games being reset."""
-        cfg = self.cfg
-        measured = obs
-        if cfg.obs_noise_position or cfg.obs_noise_angle_deg:
-            measured = obs.clone()
-            shape = (*obs.shape[:-1],)
-            keep = torch.ones(*shape, self.obs_dim, device=self.device)
-            if self.n_defenders > 1 and self.d_done.any():
-                # the block of a defender that is gone is a convention, not a measurement
-                gone = self._others_of(self.d_done).repeat_interleave(OTHER_DIM, -1)
-                keep[..., self.obs_layout["others"]] = (~gone).float()
-            for cols, sigma in ((self._pos_cols, cfg.obs_noise_position),
-                                (self._ang_cols, math.radians(cfg.obs_noise_angle_deg))):
-                noise = torch.randn(*shape, len(cols), generator=self._fault_rng,
-                                    device=self.device)
-                measured[..., cols] += sigma * noise * keep[..., cols]
-            measured[..., self._yaw_cols] = wrap_angle(measured[..., self._yaw_cols])
-        k = cfg.obs_latency
-        if self._obs_hist is None:
-            self._obs_hist = measured.unsqueeze(0).repeat(k + 1, 1, 1, 1)
-        elif reset_idx is None:
-            self._obs_hist = torch.cat((self._obs_hist[1:], measured.unsqueeze(0)))
-        else:
-            self._obs_hist[:, reset_idx] = measured[reset_idx].unsqueeze(0)
-        return self._obs_hist[0]
-
-    def _state(self) -> torch.Tensor:
-        E = self.n_envs
-        type_feat = self.d_type.float() / (N_TYPES - 1)
-        d = torch.cat(
-            (self.d_pos, self.d_vel, self.d_yaw.unsqueeze(-1), self.d_pitch.unsqueeze(-1),
-             type_feat.unsqueeze(-1), (~self.d_done).float().unsqueeze(-1),
-             self._gather_attackers(self.a_pos) - self.d_pos), -1,
-        )
-        a = torch.cat((self.a_pos, self.a_vel, self.a_alive.float().unsqueeze(-1)), -1)
-        return torch.cat((d.reshape(E, -1), a.reshape(E, -1)), -1)
-
     def _output(self, reward, pair=None, reset_idx=None) -> TensorDictBase:
         B, n = self.batch_size, self.n_defenders
         if pair is None:
@@ -688,14 +422,6 @@ def steer_from_tensordict(params, layout, tensordict, desired, dt):
         params.paradigm[ty], params.omega_max[ty], params.alpha_max[ty], yaw, pitch, rate,
         los_yaw, los_pitch, desired, dt,
     )
-
-
-def _off_diagonal(x: torch.Tensor) -> torch.Tensor:
-    """(..., n, n) -> (..., n, n - 1): row i without its diagonal entry, others in index order."""
-    n = x.shape[-1]
-    lead = x.shape[:-2]
-    flat = x.reshape(*lead, n * n)[..., 1:]
-    return flat.reshape(*lead, n - 1, n + 1)[..., :n].reshape(*lead, n, n - 1)
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:

@@ -58,14 +58,8 @@ from .dynamics import (
     heading_vector,
     wrap_angle,
 )
-from .env import (
-    DEFENDER_STATE_DIM,
-    GROUP,
-    OTHER_DIM,
-    PerimeterDefenseEnv,
-    _off_diagonal,
-    _unit,
-)
+from .env import PerimeterDefenseEnv, _unit
+from .observation import DEFENDER_STATE_DIM, GROUP, OTHER_DIM, _off_diagonal
 
 
 def intercept_time(rel: torch.Tensor, target_vel: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,54 @@
+"""rliable's statistics over seeds (Agarwal et al., 2021), reproducible per group: the IQM with
+its stratified-bootstrap interval and the probability of improvement."""
+from __future__ import annotations
+
+import warnings
+import zlib
+
+import numpy as np
+
+
+class Stats:
+    """rliable's interval estimates with one seeded generator per named group."""
+
+    def __init__(self, reps: int):
+        from emfac.extras import require
+
+        library = require("rliable.library", "the results report's statistics")
+        self.reps, self.library = reps, library
+        self.metrics = require("rliable.metrics", "the results report's statistics")
+
+    def _estimate(self, name, scores, fn):
+        seed = zlib.crc32(name.encode())
+        # rliable's StratifiedBootstrap draws from numpy's global generator, whatever
+        # random_state says: seed both, and give the global one back as it was
+        state = np.random.get_state()
+        np.random.seed(seed)
+        try:
+            with warnings.catch_warnings():  # arch: random_state is deprecated (honoured)
+                warnings.simplefilter("ignore")
+                point, ci = self.library.get_interval_estimates(
+                    {name: scores}, fn, reps=self.reps, random_state=np.random.RandomState(seed))
+        finally:
+            np.random.set_state(state)
+        return float(np.ravel(point[name])[0]), tuple(float(c) for c in np.ravel(ci[name]))
+
+    def iqm(self, name: str, values) -> tuple[float, tuple[float, float] | None]:
+        x = np.asarray(values, dtype=float)[:, None]
+        if len(x) < 2:
+            return float(x.mean()), None
+        return self._estimate(name, x, lambda s: np.array([self.metrics.aggregate_iqm(s)]))
+
+    def improvement(self, name: str, xs, ys) -> tuple[float, tuple[float, float]] | None:
+        """P(X > Y) over pairs of runs, with its interval; None below two runs each."""
+        if len(xs) < 2 or len(ys) < 2:
+            return None
+        x, y = (np.asarray(v, dtype=float)[:, None] for v in (xs, ys))
+        return self._estimate(name, (x, y), self.metrics.probability_of_improvement)
+
+
+def verdict(p) -> str:
+    if p is None:
+        return "-"
+    lo, hi = p[1]
+    return "ahead" if lo > 0.5 else "behind" if hi < 0.5 else "not separated"
