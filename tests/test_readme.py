@@ -51,6 +51,8 @@ def tiny(cmd: str, run_dir: str | None) -> str | None:
         return None  # it is this suite
     if cmd.startswith("python -m benchmarks.peers"):
         return None  # installs a peer's venv from PyPI; test_ladder checks its table
+    if cmd.startswith("python -m benchmarks.fingerprint"):
+        return None  # 12 minutes, against this machine's reference; test_trainer runs its core
     cmd = cmd.replace("<algo>_<n>v<n>", RECIPE)
     if "<run-id>" in cmd or "<run-dir>" in cmd:
         assert run_dir, f"{cmd!r} needs a run, and no README command before it made one"

@@ -300,3 +300,13 @@ def test_the_documented_example_algorithm_trains(tmp_path, monkeypatch):
         assert not all(torch.equal(a, p) for a, p in zip(actor, tr.learner.loss.actor_params))
     finally:
         registry.LEARNERS._entries.pop("td3_warmup", None)
+
+
+def test_a_fingerprint_run_is_reproducible(tmp_path):
+    """benchmarks.fingerprint: the same short run gives the same fingerprint, bit for bit."""
+    from benchmarks.fingerprint import fingerprint
+
+    a = fingerprint("itd3_2v2", (), tmp_path / "a")
+    b = fingerprint("itd3_2v2", (), tmp_path / "b")
+    assert a == b and a["updates"] == 448 and len(a["actor_sha256"]) == 64
+    assert len(a["metrics"]) == 1 + 4  # the header and one row per 2 048 frames
