@@ -3,4 +3,5 @@ env:
   n_defenders: 20
   num_envs: 32   # parallel games: more games make a frame cheaper (docs/trainer.md)
 trainer:
-  total_frames: 1000000
+  total_frames: 1000000  # the paper's length; an experiment trains its budget's
+                         # (emfac.experiments.learning.BUDGETS: local 393 216 frames)

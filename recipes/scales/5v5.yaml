@@ -3,4 +3,5 @@ env:
   n_defenders: 5
   num_envs: 64   # parallel games: more games make a frame cheaper (docs/trainer.md)
 trainer:
-  total_frames: 400000   # about 23 000 updates (docs/learning.md: the 5v5 curves)
+  total_frames: 393216   # 23 360 updates: the experiments' local budget, so `make train` trains
+                         # what every stored 5v5 result trained (docs/learning.md)
