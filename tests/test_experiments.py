@@ -340,3 +340,24 @@ def test_a_legacy_result_whose_run_folder_shows_its_configuration_is_adopted(tmp
     # a run folder of another configuration is not adopted
     other = job("itd3", 2, 0, "smoke", extra=("trainer.gamma=0.9",))
     assert lookup(other, store)[0] == "missing"
+
+
+def test_an_added_key_at_its_original_value_renames_and_stales_nothing(monkeypatch):
+    """job_store.ADDED_KEYS: an option added after results were stored leaves their jobs as
+    they were at its original value, and is another job at any other."""
+    from emfac.experiments import job_store
+
+    stored = job_store.training_config("itd3_5v5", ("seed=0",))
+    stored.pop("algo.action_penalty")  # a result stored before the key existed
+    monkeypatch.setattr(job_store, "ADDED_KEYS", {"algo.action_penalty": 0.0})
+    job_store._training_config.cache_clear()
+    try:
+        want = job_store.training_config("itd3_5v5", ("seed=0",))
+        assert not job_store._differences(want, stored)  # fresh, and under its old key:
+        assert job_store.make_job("itd3_5v5", 0, ("seed=0",)).key.endswith(
+            job_store.config_digest(stored))
+        other = job_store.training_config("itd3_5v5", ("seed=0", "algo.action_penalty=0.1"))
+        assert job_store._differences(other, stored) == {
+            "algo.action_penalty": (0.1, "<absent>")}
+    finally:
+        job_store._training_config.cache_clear()

@@ -58,11 +58,22 @@ def _training_config(recipe: str, overrides: tuple) -> dict:
     return _trained(flat)
 
 
+# Keys added to the recipes after results were stored, each with the value that trains what
+# was trained before the key existed. At that value a key is left out of a job's identity, so
+# adding an option (a new lever) neither renames nor stales the stored results; a job that
+# sets it to anything else is another job. A key's entry stays when its default changes later.
+ADDED_KEYS: dict[str, object] = {}
+
+
 def _trained(flat: dict) -> dict:
     """The keys of a flattened run configuration that change what is trained, with the
     perimeter game's ``env.kwargs`` completed by the game's own defaults (a field left out is
-    the game's default: the same game either way)."""
+    the game's default: the same game either way), and without the ``ADDED_KEYS`` that are at
+    their original value."""
     out = {k: v for k, v in flat.items() if not k.startswith(_PLACE_KEYS)}
+    for key, original in ADDED_KEYS.items():
+        if out.get(key, original) == original:
+            out.pop(key, None)
     if out.get("env.name") == "perimeter_defense":
         import dataclasses
 
