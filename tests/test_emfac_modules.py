@@ -250,29 +250,28 @@ def test_frozen_modules_get_no_gradient_and_do_not_change():
         sum(rep.losses(batch(5)).values()).backward()
 
 
-def test_observation_side_is_reused_only_while_obs_and_attention_are_unchanged():
+def test_observation_side_computed_once_gives_the_same_critic_input():
+    """The EMFAC learner writes the observation side into the batch once per update; the
+    critic input built from it is the one the builder computes itself, and it follows f_att."""
+    from emfac.modules.emfac_critic_inputs import OBS_SIDE, EMFACCriticInput
+
     n = 5
     c = components(n)
     b = batch(n)
-    obs = b[OBS].clone()
-    first = c.observation_side(obs, True, True)
-    assert c.observation_side(obs, True, True) is first  # same tensor, same f_att: reused
-    assert c.observation_side(obs.clone(), True, True) is not first  # another tensor
-    fresh = lambda: c.observation_side(obs, True, True)
-    assert c.observation_side(obs, False, False) is not fresh()  # another variant
-    kept = fresh()
-    obs[..., default_layout(n)["others"]] *= 0.5  # in place: the version counter moves
-    moved = fresh()
-    assert moved is not kept and not torch.allclose(moved[0], kept[0])
-    # a representation step changes f_att: the weights are recomputed, and match a fresh
-    # computation with the new parameters
+    builder = EMFACCriticInput(c, True, True)
+    own = builder(b.clone())["defenders", "critic_input"]
+    td = b.clone()
+    builder.add_observation_side(td)
+    assert OBS_SIDE in td.keys(True)
+    torch.testing.assert_close(builder(td)["defenders", "critic_input"], own)
+    # a representation step changes f_att: a side computed after it differs
     RepresentationLoss(c, lr=0.1, freeze_after=None)(b)
-    after = fresh()
-    assert after is not moved and not torch.allclose(after[1], moved[1])
+    again = b.clone()
+    builder.add_observation_side(again)
+    assert not torch.allclose(again.get(OBS_SIDE), td.get(OBS_SIDE))
     with torch.no_grad():
-        w = topk_softmax(c.attention.scores(obs), 0.3, c.neighbourhood.mask(obs))
-    torch.testing.assert_close(after[0], c.neighbourhood.weight_observation(obs, w))
-
+        w = topk_softmax(c.attention.scores(b[OBS]), 0.3, c.neighbourhood.mask(b[OBS]))
+    torch.testing.assert_close(again.get(OBS_SIDE), c.neighbourhood.weight_observation(b[OBS], w))
 
 def test_every_and_state_dict_roundtrip():
     c = components(3)

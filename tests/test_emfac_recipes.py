@@ -92,7 +92,7 @@ def test_emfac_settings_are_recipe_keys():
 
 def test_one_update_scores_each_observation_once():
     """The critic step scores the next and the current observation; the actor step of the
-    same update reuses the current one (EMFACComponents.observation_side)."""
+    same update reuses the current one (the learner writes its observation side once)."""
     from emfac.trainer import Trainer
 
     tr = Trainer(compose("emfac_5v5", FAST))

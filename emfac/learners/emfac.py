@@ -26,7 +26,7 @@ from emfac.errors import RecipeError
 from emfac.learners.base import OffPolicyLearner
 from emfac.losses.representation import RepresentationLoss
 from emfac.modules.attention import WEIGHTS
-from emfac.modules.emfac_critic_inputs import EMFACComponents
+from emfac.modules.emfac_critic_inputs import EMFACComponents, EMFACCriticInput
 from emfac.modules.high_level_action import OBS
 from emfac.registry import CRITIC_INPUTS
 
@@ -76,6 +76,9 @@ class EMFACLearner(OffPolicyLearner):
             self.store_frozen_attention()
 
     def update(self, td) -> dict:
+        builder = self.qvalue[0]
+        if isinstance(builder, EMFACCriticInput):
+            builder.add_observation_side(td)  # read by the critic and the actor step
         out = super().update(td)
         if self.representation is not None:
             out.update(self.representation(td))

@@ -116,7 +116,6 @@ class EMFACComponents(nn.Module):
         self.mean_action = _choice(o, "critic_mean_action", ("embedded", "none")) == "embedded"
         self.uses_attention = False  # set by a builder that weights by attention
         self._others = others_index(n_agents)
-        self._obs_cache = None
 
     @classmethod
     def from_info(cls, info: dict, cfg=None) -> EMFACComponents:
@@ -147,16 +146,7 @@ class EMFACComponents(nn.Module):
 
         ``weights``: the top-k weights of ``obs`` when the caller has them (the replay's
         stored ones once f_att is frozen); ``None`` computes them.
-
-        One TD3 update asks for it three times, twice with the same sampled observation (the
-        critic's current step and the actor's step); the last result is reused while the
-        observation tensor and f_att's parameters are unchanged (their version counters).
         """
-        key = (weighted_obs, weighted_mean, obs._version,
-               tuple(p._version for p in self.attention.parameters()))
-        cached = self._obs_cache
-        if cached is not None and cached[0] is obs and cached[1] == key:
-            return cached[2]
         with torch.no_grad():
             o = self.options
             mask = self.neighbourhood.mask(obs)
@@ -172,12 +162,14 @@ class EMFACComponents(nn.Module):
             mix = row.new_zeros(*row.shape[:-1], self.n_agents)
             idx = self._others.to(row.device).expand(*row.shape)
             mix.scatter_(-1, idx, row)
-        self._obs_cache = (obs, key, (s, mix))  # holds obs, so its storage is not reused
-        return self._obs_cache[2]
+        return s, mix
 
     def critic_input(self, obs: torch.Tensor, action: torch.Tensor, weighted_obs: bool,
-                     weighted_mean: bool, weights: torch.Tensor | None = None) -> torch.Tensor:
-        s, mix = self.observation_side(obs, weighted_obs, weighted_mean, weights)
+                     weighted_mean: bool, weights: torch.Tensor | None = None,
+                     side: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """``side``: :meth:`observation_side` of ``obs`` when the caller has computed it."""
+        s, mix = side if side is not None else self.observation_side(
+            obs, weighted_obs, weighted_mean, weights)
         types, detach = self.types(obs), self.options["detach_mean_action"]
         # E_a runs only for the slots that read it; with the raw own action and a detached
         # mean it needs no graph
@@ -207,8 +199,10 @@ class EMFACCriticInput(CriticInputBuilder):
 
     def __init__(self, components: EMFACComponents, weighted_obs: bool, weighted_mean: bool):
         super().__init__()
-        # WEIGHTS is optional: the replay provides it once f_att is frozen (add_obs_feature)
-        self.in_keys = [OBS, ACTION] + ([WEIGHTS] if (weighted_obs or weighted_mean) else [])
+        # optional: WEIGHTS, which the replay provides once f_att is frozen (add_obs_feature),
+        # and the observation side, which the EMFAC learner computes once per update
+        self.in_keys = [OBS, ACTION] + ([WEIGHTS] if (weighted_obs or weighted_mean) else []) \
+            + [OBS_SIDE, OBS_MIX]
         self._ref = _SharedRef(components)
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
         mean_dim = components.high_action_dim if components.mean_action else 0
@@ -220,10 +214,29 @@ class EMFACCriticInput(CriticInputBuilder):
     def components(self) -> EMFACComponents:
         return self._ref.obj
 
-    def build(self, td):
-        return self.components.critic_input(td.get(OBS), td.get(ACTION), self.weighted_obs,
-                                            self.weighted_mean, td.get(WEIGHTS, None))
+    def add_observation_side(self, td) -> None:
+        """Write the observation side of ``td``'s observation and of its next observation into
+        it (``OBS_SIDE``, ``OBS_MIX``, at the root and under ``"next"``): the critic step and
+        the actor step of one update, which read the same sampled observations, then build
+        their inputs from them instead of each computing them. Both are written because the
+        next-step tensordict of the TD target keeps the root entries that ``"next"`` lacks."""
+        for prefix in ((), ("next",)):
+            s, mix = self.components.observation_side(
+                td.get((*prefix, *OBS)), self.weighted_obs, self.weighted_mean,
+                td.get((*prefix, *WEIGHTS), None))
+            td.set((*prefix, *OBS_SIDE), s)
+            td.set((*prefix, *OBS_MIX), mix)
 
+    def build(self, td):
+        side = td.get(OBS_SIDE, None)
+        return self.components.critic_input(
+            td.get(OBS), td.get(ACTION), self.weighted_obs, self.weighted_mean,
+            td.get(WEIGHTS, None), None if side is None else (side, td.get(OBS_MIX)))
+
+
+# the observation side of the critic input (EMFACComponents.observation_side), when computed
+OBS_SIDE = ("defenders", "critic_observation")
+OBS_MIX = ("defenders", "critic_mix")
 
 VARIANTS = {
     "emfac": (True, True),
@@ -254,6 +267,8 @@ emfac_wo_att_a_input = partial(make_builder, "emfac_wo_att_a")
 emfac_wo_att_as_input = partial(make_builder, "emfac_wo_att_as")
 
 __all__ = [
+    "OBS_MIX",
+    "OBS_SIDE",
     "VARIANTS",
     "EMFACComponents",
     "EMFACCriticInput",
