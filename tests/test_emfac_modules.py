@@ -495,7 +495,8 @@ def test_plugins_snippet_runs(capsys):
 
 
 def test_attention_scores_equal_the_scorer_on_each_pair():
-    """The split first layer is the scorer MLP applied to [triple_ik, own_i], pair by pair."""
+    """The split first layer is the scorer MLP applied to [triple_ik, own_i], pair by pair,
+    with the same gradients (f_att is trained through these scores)."""
     n = 4
     c = components(n)
     obs, _ = synthetic_obs(8, n, torch.Generator().manual_seed(3))
@@ -504,4 +505,10 @@ def test_attention_scores_equal_the_scorer_on_each_pair():
     want = torch.stack([torch.stack([c.attention.scorer(torch.cat([tri[:, i, k], own[:, i]], -1))
                                      .squeeze(-1) for k in range(n - 1)], -1)
                         for i in range(n)], -2)
-    torch.testing.assert_close(c.attention.scores(obs), want)
+    got = c.attention.scores(obs)
+    torch.testing.assert_close(got, want)
+    params = list(c.attention.scorer.parameters())
+    weights = torch.randn(got.shape, generator=torch.Generator().manual_seed(4))
+    for a, b in zip(torch.autograd.grad((got * weights).sum(), params),
+                    torch.autograd.grad((want * weights).sum(), params), strict=True):
+        torch.testing.assert_close(a, b)

@@ -127,11 +127,10 @@ class AgentAttention(TensorDictModuleBase):
         first = self.scorer[0]
         w_t, w_u = first.weight[:, :w], first.weight[:, w:]
         own = torch.nn.functional.linear(self.nb.own(obs), w_u, first.bias)  # (*B, n, H)
-        # one (pairs, w) x (w, H) matmul over all n (n-1) pairs, then the own part added in
-        # place. The blocks are a strided slice of the observation; without the reshape
-        # (a small copy) matmul falls back to one tiny gemm per row, 10-20x slower.
-        H = own.shape[-1]
-        h = (blk.reshape(-1, w) @ w_t.t()).view(*blk.shape[:-1], H)  # (*B, n, n-1, H)
+        # one linear map over all n (n-1) pairs, then the own part added in place. linear
+        # takes the blocks as the strided slice of the observation they are; a reshape to
+        # (pairs, w) before ``@`` costs a copy and a backward twice as slow (docs/performance.md)
+        h = torch.nn.functional.linear(blk, w_t)  # (*B, n, n-1, H)
         h += own.unsqueeze(-2)
         return self.scorer[1:](h).squeeze(-1)
 
