@@ -44,7 +44,7 @@ algo:
   policy_noise: 0.1        # paper: 0.2
   noise_clip: 0.25         # paper: 0.5 (HARL's default)
   num_qvalue_nets: 2
-  vmap_critics: true   # TD3: vmap over the twin critics (false: TorchRL's plain loop)
+  vmap_critics: false  # TD3: the twin critics one after the other (true: in one torch.vmap, 1.2x slower on CPU; equal within float rounding)
   policy_delay: 2      # TD3 delayed policy (and target) updates
   mask_done_agents: false  # true: rows of defenders already done enter no loss (HARL's mask)
   action_penalty: 0.0  # actor loss + this * mean(a^2) (HER's action_l2); paper: 0

@@ -361,3 +361,33 @@ def test_an_added_key_at_its_original_value_renames_and_stales_nothing(monkeypat
             "algo.action_penalty": (0.1, "<absent>")}
     finally:
         job_store._training_config.cache_clear()
+
+
+def test_a_result_keyed_with_a_key_that_no_longer_counts_is_the_jobs(tmp_path):
+    """algo.vmap_critics orders the same arithmetic (a _PLACE_KEYS entry): a result stored
+    while its configuration and key held it, at either value, is the job's fresh result; one
+    whose configuration differs in a key that counts stays stale."""
+    from emfac.experiments import job_store
+    from emfac.experiments.learning import job
+
+    store = tmp_path / "store"
+    run_experiment("main_results", ["budget=smoke", "workers=1", f"jobs={store}",
+                                    "algos=[itd3]", "scales=[2]", "seeds=[0]", f"out={tmp_path}"])
+    j = job("itd3", 2, 0, "smoke")
+    path = store / f"{j.key}.json"
+    stored = json.loads(path.read_text())
+    assert "algo.vmap_critics" not in stored["config"]
+    for value in (True, False):
+        old = {**stored["config"], "algo.vmap_critics": value}
+        old_key = f"{j.key.rsplit('-c', 1)[0]}-c{job_store.config_digest(old)}"
+        assert old_key != j.key
+        for f in store.glob("*.json"):
+            f.unlink()
+        (store / f"{old_key}.json").write_text(json.dumps({**stored, "key": old_key,
+                                                           "config": old}))
+        status, result, _ = job_store.lookup(j, store)
+        assert status == "fresh" and result["key"] == old_key
+    old["trainer.gamma"] = 0.5
+    (store / f"{old_key}.json").write_text(json.dumps({**stored, "config": old}))
+    status, _, why = job_store.lookup(j, store)
+    assert status == "stale" and "trainer.gamma" in why and "vmap" not in why

@@ -1,5 +1,7 @@
 import csv
 import json
+import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -175,15 +177,19 @@ def _stock_td3(m, tr):
     return stock
 
 
+@pytest.mark.parametrize("vmap", [False, True])
 @pytest.mark.parametrize("algo", ["itd3", "matd3", "emfac", "hatd3"])
-def test_td3_losses_equal_torchrl_td3_loss(algo):
-    """The project's TD3 loss (critic input built once, Q1-only actor loss) is TorchRL's
-    TD3Loss, number for number: the value loss, its metadata and gradients, the actor loss."""
+def test_td3_losses_equal_torchrl_td3_loss(algo, vmap):
+    """The project's TD3 loss (critic input built once, Q1-only actor loss), with the twin
+    critics one after the other (the default) or in one vmap (TorchRL's default), is
+    TorchRL's TD3Loss within float rounding: the value loss, its metadata and gradients, the
+    actor loss."""
     team = ["algo.loss=td3_team", "algo.critic_input=global"] if algo == "hatd3" else []
-    tr = _trainer(algo, 3, team + ["algo.mask_done_agents=true"] if not team else team)
+    extra = [f"algo.vmap_critics={str(vmap).lower()}"]
+    tr = _trainer(algo, 3, extra + (team or ["algo.mask_done_agents=true"]))
     _fill(tr)
     m = tr.learner.loss.module
-    assert m.split
+    assert m.split and m.deactivate_vmap is not vmap
     stock = _stock_td3(m, tr)
     td = tr.buffer.sample()
     if team:  # the team critic's targets
@@ -310,3 +316,27 @@ def test_a_fingerprint_run_is_reproducible(tmp_path):
     b = fingerprint("itd3_2v2", (), tmp_path / "b")
     assert a == b and a["updates"] == 448 and len(a["actor_sha256"]) == 64
     assert len(a["metrics"]) == 1 + 4  # the header and one row per 2 048 frames
+
+
+def test_the_revision_benchmark_runs_a_revision_beside_this_checkout():
+    """benchmarks.revisions: a revision is exported once and measured in its own tree (its
+    children import that tree's code); an unknown revision is refused in one line."""
+    import subprocess
+
+    from benchmarks import revisions
+
+    tree = revisions.export("HEAD")
+    assert (tree / "emfac" / "trainer.py").exists() and tree.parent.name == ".bench"
+    assert revisions.export("HEAD") == tree  # exported once
+    case = {"recipe": "itd3_2v2", "overrides": ["env.num_envs=2", "trainer.batch_size=8"],
+            "warmup": 1, "reps": 2}
+    for t in (tree, revisions.ROOT):
+        assert revisions.measure(t, "update", case) > 0
+        assert revisions.measure(t, "env", {"n": 2, "batch": 2, "reps": 2}) > 0
+    probe = subprocess.run(
+        [sys.executable, "-c", "import emfac; print(emfac.__file__)"], capture_output=True,
+        text=True, check=True, cwd=tree,
+        env={**os.environ, "PYTHONPATH": f"{tree / 'envs'}{os.pathsep}{tree}"})
+    assert str(tree) in probe.stdout
+    with pytest.raises(SystemExit, match="no such revision"):
+        revisions.export("no-such-revision")

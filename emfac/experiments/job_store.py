@@ -145,9 +145,12 @@ def provenance() -> dict:
     }
 
 
-# where a run lives and what it prints: no effect on what it trains. (A job runs on one torch
-# thread, set outside its config, so an added run must say trainer.num_threads=1.)
-_PLACE_KEYS = ("run.", "trainer.progress", "checkpoint.save_buffer", "trainer.num_threads")
+# where a run lives, what it prints, and in what order it does the same arithmetic (the twin
+# critics in one vmap or one after the other: equal within float rounding, as on another CPU):
+# no effect on what it trains. (A job runs on one torch thread, set outside its config, so an
+# added run must say trainer.num_threads=1.)
+_PLACE_KEYS = ("run.", "trainer.progress", "checkpoint.save_buffer", "trainer.num_threads",
+               "algo.vmap_critics")
 
 
 def config_difference(job: Job, run_cfg: dict) -> dict:
@@ -207,6 +210,13 @@ def add_runs(jobs: list[Job], store_dir: Path, run_dirs) -> list[str]:
     return added
 
 
+def stored_difference(want: dict, stored: dict) -> dict:
+    """``{key: (want's value, stored value)}`` between a job's :func:`training_config` and a
+    stored result's recorded configuration, over the keys that count now (a stored
+    configuration may hold a key that has since joined ``_PLACE_KEYS``)."""
+    return _differences(want, _trained(stored))
+
+
 def _differences(want: dict, have: dict) -> dict:
     keys = sorted(set(want) | set(have))
     return {k: (want.get(k, "<absent>"), have.get(k, "<absent>")) for k in keys
@@ -240,7 +250,7 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
         have = result.get("config")
         if have is None:
             return "legacy", result, "stored without its configuration"
-        diff = _differences(want, have)
+        diff = stored_difference(want, have)
         return ("fresh", result, "") if not diff else ("stale", result, _describe(diff))
     prefix = job.key.rsplit("-c", 1)[0]
     # a legacy result (no configuration recorded) of this recipe and seed whose run folder
@@ -254,14 +264,20 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
     if job.legacy_key and (store_dir / f"{job.legacy_key}.json").exists():
         result = json.loads((store_dir / f"{job.legacy_key}.json").read_text())
         return "legacy", result, "stored before results recorded their configuration"
-    # the same job (recipe and overrides) stored under another key: trained before a
-    # default changed
+    # stored under another key: the job's configuration, keyed when the key held a key that
+    # no longer counts (a _PLACE_KEYS entry), is the job's; the same recipe and overrides
+    # with another configuration were trained before a default changed
+    stale = None
     for other in sorted(store_dir.glob(f"{prefix}-c*.json")):
         stored = json.loads(other.read_text())
-        if (stored.get("config") is not None and stored.get("recipe") == job.recipe
-                and tuple(stored.get("overrides", ())) == tuple(job.overrides)):
-            return "stale", None, f"{other.stem}: {_describe(_differences(want, stored['config']))}"
-    return "missing", None, ""
+        if stored.get("config") is None or stored.get("recipe") != job.recipe:
+            continue
+        diff = stored_difference(want, stored["config"])
+        if not diff:
+            return "fresh", stored, ""
+        if stale is None and tuple(stored.get("overrides", ())) == tuple(job.overrides):
+            stale = ("stale", None, f"{other.stem}: {_describe(diff)}")
+    return stale or ("missing", None, "")
 
 
 def _adopt(result: dict, job: Job, store_dir: Path, want: dict, source: Path) -> dict | None:

@@ -11,7 +11,7 @@ import json
 import re
 from pathlib import Path
 
-from .job_store import _differences, training_config
+from .job_store import stored_difference, training_config
 from .learning import BUDGETS, budget_overrides
 from .levers import LEVERS
 from .registry import ExperimentError
@@ -48,7 +48,7 @@ def read_store(store: Path) -> tuple[list[dict], list[str], list[str]]:
             legacy.append(path.stem)
             continue
         want = training_config(result["recipe"], result.get("overrides") or ())
-        diff = _differences(want, have)
+        diff = stored_difference(want, have)
         if diff:
             stale.append(f"{path.stem} ({', '.join(sorted(diff)[:4])})")
         else:
@@ -93,7 +93,7 @@ def setting_of(result: dict) -> tuple[str | None, str]:
     frames = BUDGETS[budget]["frames"]
     base = training_config(result["recipe"], (*budget_overrides(budget),
                                               f"seed={result['seed']}"))
-    if not _differences(base, result["config"]):
+    if not stored_difference(base, result["config"]):
         return budget, "default"
 
     def changes(o: str) -> bool:  # what the default already is says nothing (turn rate)

@@ -97,6 +97,7 @@ def td3_team_loss(actor, qvalue, action_spec, cfg):
         with_critic_context(actor, q), q, action_spec=action_spec,
         num_qvalue_nets=a.num_qvalue_nets, policy_noise=a.policy_noise,
         noise_clip=a.noise_clip, loss_function=a.loss_function,
+        deactivate_vmap=not a.vmap_critics,
     )
     loss.set_keys(action=ACTION)
     return _team_offpolicy(loss, loss.value_loss, loss.actor_loss, "qvalue_network_params", cfg)
