@@ -365,8 +365,9 @@ def test_an_added_key_at_its_original_value_renames_and_stales_nothing(monkeypat
 
 def test_a_result_keyed_with_a_key_that_no_longer_counts_is_the_jobs(tmp_path):
     """algo.vmap_critics orders the same arithmetic (a _PLACE_KEYS entry): a result stored
-    while its configuration and key held it, at either value, is the job's fresh result; one
-    whose configuration differs in a key that counts stays stale."""
+    while its configuration and key held it, at either value, is the job's fresh result and
+    moves to the job's key; one whose configuration differs in a key that counts stays
+    stale."""
     from emfac.experiments import job_store
     from emfac.experiments.learning import job
 
@@ -386,7 +387,9 @@ def test_a_result_keyed_with_a_key_that_no_longer_counts_is_the_jobs(tmp_path):
         (store / f"{old_key}.json").write_text(json.dumps({**stored, "key": old_key,
                                                            "config": old}))
         status, result, _ = job_store.lookup(j, store)
-        assert status == "fresh" and result["key"] == old_key
+        assert status == "fresh" and result["key"] == j.key and result["config"] == old
+        assert [f.stem for f in store.glob("*.json")] == [j.key]  # moved to the job's key
+    path.unlink()
     old["trainer.gamma"] = 0.5
     (store / f"{old_key}.json").write_text(json.dumps({**stored, "config": old}))
     status, _, why = job_store.lookup(j, store)

@@ -264,9 +264,10 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
     if job.legacy_key and (store_dir / f"{job.legacy_key}.json").exists():
         result = json.loads((store_dir / f"{job.legacy_key}.json").read_text())
         return "legacy", result, "stored before results recorded their configuration"
-    # stored under another key: the job's configuration, keyed when the key held a key that
-    # no longer counts (a _PLACE_KEYS entry), is the job's; the same recipe and overrides
-    # with another configuration were trained before a default changed
+    # stored under another key: the job's configuration, keyed when its key held a key that
+    # no longer counts (a _PLACE_KEYS entry), is the job's and moves to the job's key; the
+    # same recipe and overrides with another configuration were trained before a default
+    # changed
     stale = None
     for other in sorted(store_dir.glob(f"{prefix}-c*.json")):
         stored = json.loads(other.read_text())
@@ -274,10 +275,21 @@ def lookup(job: Job, store_dir: Path) -> tuple[str, dict | None, str]:
             continue
         diff = stored_difference(want, stored["config"])
         if not diff:
-            return "fresh", stored, ""
+            return "fresh", _rekey(stored, job, other, path), ""
         if stale is None and tuple(stored.get("overrides", ())) == tuple(job.overrides):
             stale = ("stale", None, f"{other.stem}: {_describe(diff)}")
     return stale or ("missing", None, "")
+
+
+def _rekey(result: dict, job: Job, source: Path, target: Path) -> dict:
+    """``result`` (stored at ``source``) stored under ``job``'s key at ``target``; its recorded
+    configuration stays as it was trained."""
+    from emfac.run_files import atomic_write
+
+    moved = {**result, "key": job.key}
+    atomic_write(target, json.dumps(moved) + "\n")
+    source.unlink()
+    return moved
 
 
 def _adopt(result: dict, job: Job, store_dir: Path, want: dict, source: Path) -> dict | None:
