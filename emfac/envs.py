@@ -35,7 +35,8 @@ _RULE_BASED: Callable | None = None
 class EnvEntry:
     """One environment a recipe can name.
 
-    build: ``(cfg, num_envs, seed) -> EnvBase`` with the keys of the module docstring.
+    build: ``(cfg, num_envs, seed, device) -> EnvBase`` with the keys of the module docstring,
+        its tensors on ``device``.
     rule_based: ``() -> policy class`` taking ``(env, dodge=...)``, the scripted reference
         evaluated beside every learner; None where the environment has none.
     """
@@ -59,12 +60,12 @@ def env_class() -> Callable:
     return PerimeterDefenseEnv
 
 
-def _perimeter_defense(cfg, num_envs: int, seed: int):
+def _perimeter_defense(cfg, num_envs: int, seed: int, device="cpu"):
     kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     try:
         return env_class()(
             cfg.env.n_defenders, n_attackers=cfg.env.n_attackers, batch_size=(num_envs,),
-            seed=seed, **kwargs,
+            seed=seed, device=device, **kwargs,
         )
     except (TypeError, ValueError) as e:
         raise RecipeError(f"recipe {cfg.recipe!r}: bad env config {kwargs}: {e}") from None
@@ -79,10 +80,11 @@ def _perimeter_defense_rule_based():
 
 
 def _torchrl_env(family: str) -> Callable:
-    def build(cfg, num_envs: int, seed: int):
+    def build(cfg, num_envs: int, seed: int, device="cpu"):
         from emfac import torchrl_envs
 
-        return torchrl_envs.BUILDERS[family](cfg, num_envs, seed)
+        env = torchrl_envs.BUILDERS[family](cfg, num_envs, seed)
+        return env if str(device) == "cpu" else env.to(device)
 
     return build
 
@@ -112,7 +114,8 @@ def env_entry(cfg) -> EnvEntry:
 
 
 def make_env(cfg, num_envs: int, seed: int):
-    return env_entry(cfg).build(cfg, num_envs, seed)
+    """The recipe's environment, ``num_envs`` games seeded ``seed``, on ``trainer.device``."""
+    return env_entry(cfg).build(cfg, num_envs, seed, device=cfg.trainer.device)
 
 
 def env_info(env) -> dict:

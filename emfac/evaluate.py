@@ -52,8 +52,8 @@ def evaluate(policy, cfg, episodes: int | None = None, env=None) -> dict:
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(rounds):
             td = env.reset()
-            finished = torch.zeros(num_envs, dtype=torch.bool)
-            steps = torch.zeros(num_envs, dtype=torch.long)
+            finished = torch.zeros(num_envs, dtype=torch.bool, device=env.device)
+            steps = torch.zeros(num_envs, dtype=torch.long, device=env.device)
             for _t in range(int(cfg.eval.max_steps)):
                 td = policy(td)
                 td, td_next_root = env.step_and_maybe_reset(td)

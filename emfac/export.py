@@ -42,7 +42,8 @@ def load_run(run_dir: Path, overrides=()):
     from emfac.registry import ACTORS
 
     run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir, overrides)
+    # the exported policy and its checks run on the CPU, wherever the run trained
+    cfg = load_run_config(run_dir, [*overrides, "trainer.device=cpu"])
     if cfg.env.name != "perimeter_defense":
         # the exported policy's spec, its fault checks and the replay are the game's
         raise RecipeError(f"{run_dir}: export and replay play the perimeter-defense game; "
@@ -52,7 +53,7 @@ def load_run(run_dir: Path, overrides=()):
         raise RecipeError(f"{run_dir}: no checkpoints/last.pt")
     env = make_env(cfg, 1, seed=int(cfg.eval.seed))
     actor = ACTORS.get_or_raise(cfg.algo.actor)(env_info(env), cfg)
-    sd = torch.load(ckpt, weights_only=True)
+    sd = torch.load(ckpt, weights_only=True, map_location="cpu")
     try:
         actor.load_state_dict(sd["actor"])
     except RuntimeError as e:

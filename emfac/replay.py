@@ -43,8 +43,9 @@ ACTING_KEY = ("defenders", "acting")
 class ObsOnceReplay:
     def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
                  n_agents: int, margin: float = 0.05, store_acting: bool = False,
-                 extra_keys: tuple = ()):
+                 extra_keys: tuple = (), device="cpu"):
         self.capacity = int(capacity)
+        self.device = torch.device(device)  # both rings and every sample live here
         self.store_acting = store_acting  # keep ACTING_KEY (the losses' done-agent mask)
         self.extra_keys = tuple(extra_keys)  # more root keys to keep (a teacher's action)
         self.batch_size = int(batch_size)
@@ -55,9 +56,9 @@ class ObsOnceReplay:
 
     def clear(self) -> None:
         """Empty both rings (the registered observation features stay registered)."""
-        self.frames = LazyTensorStorage(self.obs_capacity)
+        self.frames = LazyTensorStorage(self.obs_capacity, device=self.device)
         self.transitions = ReplayBuffer(
-            storage=LazyTensorStorage(self.capacity), sampler=RandomSampler(),
+            storage=LazyTensorStorage(self.capacity, device=self.device), sampler=RandomSampler(),
         )
         self.obs_written = 0  # global index of the next observation entry
         for feature in self.features.values():
@@ -68,7 +69,7 @@ class ObsOnceReplay:
 
     def _write_obs(self, obs: TensorDict) -> torch.Tensor:
         k = obs.shape[0]
-        gidx = torch.arange(self.obs_written, self.obs_written + k)
+        gidx = torch.arange(self.obs_written, self.obs_written + k, device=self.device)
         self.frames.set(gidx % self.obs_capacity, obs)
         self.obs_written += k
         for feature in self.features.values():
@@ -81,10 +82,11 @@ class ObsOnceReplay:
         ``fn`` maps a TensorDict of stored observation entries (batch ``(k,)``, the keys of
         ``OBS_KEYS``) to a tensor ``(k, ...)``; it runs without grad, once per stored entry.
         """
-        self.features[key] = _ObsFeature(fn, self.obs_capacity)
+        self.features[key] = _ObsFeature(fn, self.obs_capacity, self.device)
 
     def extend(self, batch: TensorDict) -> None:
         """Add a collector batch of shape ``(E, T)`` (time last)."""
+        batch = batch.to(self.device)
         E, T = batch.shape
         cur = batch.select(*OBS_KEYS).reshape(E * T)
         nxt = batch["next"].select(*OBS_KEYS).reshape(E * T)
@@ -165,7 +167,7 @@ class ObsOnceReplay:
                                   (self.transitions._storage, sd["transitions"])):
                 if data is not None:
                     td = TensorDict(data["data"], batch_size=[data["n"]])
-                    storage.set(torch.arange(data["n"]), td)
+                    storage.set(torch.arange(data["n"], device=self.device), td)
             self.transitions._writer.load_state_dict(sd["writer"])
         self.obs_written = sd["obs_written"]
         for feature in self.features.values():
@@ -182,10 +184,10 @@ def _filled(storage, n: int) -> dict | None:
 class _ObsFeature:
     """``fn`` of each stored observation entry, computed on first use (see the module doc)."""
 
-    def __init__(self, fn, capacity: int):
+    def __init__(self, fn, capacity: int, device="cpu"):
         self.fn = fn
         self.values: torch.Tensor | None = None
-        self.valid = torch.zeros(capacity, dtype=torch.bool)
+        self.valid = torch.zeros(capacity, dtype=torch.bool, device=device)
 
     def fill(self, frames, positions: torch.Tensor) -> None:
         todo = positions[~self.valid[positions]].unique()

@@ -62,7 +62,7 @@ def read_checkpoint(ckpt_dir: Path, doing: str = "resuming from") -> tuple[dict,
                 problems.append(f"{path} is missing")
             continue
         try:
-            sd = torch.load(path, weights_only=True)
+            sd = torch.load(path, weights_only=True, map_location="cpu")
             missing = [k for k in CHECKPOINT_FIELDS if k not in sd]
             if missing:
                 raise ValueError(f"no {', '.join(missing)}")

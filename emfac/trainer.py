@@ -77,14 +77,18 @@ class Trainer:
         self._last_is_good = False
         self._loaded = None  # (state, path) read by resume_run, used by load_checkpoint
         self.reference = None  # the rule-based defence on the same games (reference_eval)
+        self.device = torch.device(cfg.trainer.device)
         self.env = make_env(cfg, int(cfg.env.num_envs), seed=int(cfg.seed))
         self.info = env_info(self.env)
         self.outcomes = outcome_keys(self.env)  # the episode outcomes this env reports
-        self.actor = ACTORS.get_or_raise(cfg.algo.actor)(self.info, cfg)
         self.learn = bool(cfg.algo.learn)
         self.learner = None
-        if self.learn:
-            self._build_learning()
+        # built on the device, not moved there: a learner's optimisers hold the parameters
+        # they were given, which Module.to would replace inside TorchRL's losses
+        with self.device:
+            self.actor = ACTORS.get_or_raise(cfg.algo.actor)(self.info, cfg)
+            if self.learn:
+                self._build_learning()
 
     def _build_learning(self):
         cfg, info = self.cfg, self.info
@@ -92,7 +96,8 @@ class Trainer:
         steps_per_batch = cfg.trainer.frames_per_batch // cfg.env.num_envs
         self.buffer = ObsOnceReplay(
             cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"],
-            store_acting=self.learner.store_acting, extra_keys=self.learner.replay_keys)
+            store_acting=self.learner.store_acting, extra_keys=self.learner.replay_keys,
+            device=self.device)
         self.learner.attach_replay(self.buffer)
         sigma = float(cfg.algo.exploration_noise)
         self.noise = AdditiveGaussianModule(
@@ -141,7 +146,7 @@ class Trainer:
     def load_checkpoint(self, path: Path | None = None) -> None:
         if path is not None:
             path = Path(path)
-            sd = torch.load(path, weights_only=True)
+            sd = torch.load(path, weights_only=True, map_location="cpu")
         elif self._loaded is not None:
             sd, path = self._loaded
         else:
@@ -180,7 +185,7 @@ class Trainer:
             warn(f"{bpath} is missing; {refill}")
             return
         try:
-            b = torch.load(bpath, weights_only=True)
+            b = torch.load(bpath, weights_only=True, map_location=self.device)
             frames = int(b["frames"])
         except Exception as e:  # noqa: BLE001 (any unreadable file means the same)
             warn(f"{bpath} is corrupt ({reason(e)}); {refill}")
@@ -268,7 +273,7 @@ class Trainer:
             self.env, self.explore, frames_per_batch=fpb,
             total_frames=math.ceil(remaining / fpb) * fpb,
             init_random_frames=max(0, int(t.init_random_frames) - self.frames) or None,
-            auto_register_policy_transforms=False,
+            auto_register_policy_transforms=False, device=self.device,
         )
 
     def _store(self, batch, window: Window) -> None:

@@ -96,6 +96,7 @@ trainer:
   max_grad_norm: null
   max_wall_time_s: null      # stop (evaluate, checkpoint, summarise) after this much training time
   num_threads: null          # torch.set_num_threads; null leaves the default
+  device: cpu                # where the games, the replay and the networks live (cuda: one GPU)
   progress: true
 
 eval:

@@ -2,7 +2,9 @@ import csv
 import json
 import os
 import sys
+import traceback
 from pathlib import Path
+from unittest import mock
 
 import pytest
 import torch
@@ -340,3 +342,31 @@ def test_the_revision_benchmark_runs_a_revision_beside_this_checkout():
     assert str(tree) in probe.stdout
     with pytest.raises(SystemExit, match="no such revision"):
         revisions.export("no-such-revision")
+
+
+@pytest.mark.parametrize("recipe,extra", [
+    ("itd3_3v3", []), ("matd3_3v3", []), ("hatd3_3v3", []), ("mtmfac_3v3", []),
+    ("emfac_3v3", []), ("emfac_3v3", ["algo.emfac.freeze_after=0"]), ("dagger_3v3", [])])
+def test_an_update_never_waits_for_the_host(recipe, extra):
+    """The CPU stand-in for a GPU's synchronisation: every update (the critic step, TD3's
+    delayed actor step and target update, EMFAC's representation step, the replay's frozen
+    attention weights) runs without reading a tensor's value back to Python (the
+    ``_local_scalar_dense`` behind ``.item()``, ``bool(tensor)``, ``int(tensor)``), which on
+    a GPU would stall the queue once per call. The metrics stay tensors."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    class NoHostReads(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            # torch.optim keeps a non-fused optimiser's step count on the host by design
+            if func is torch.ops.aten._local_scalar_dense.default and not any(
+                    "torch/optim/" in f.filename for f in traceback.extract_stack()):
+                raise AssertionError("a tensor's value was read back to the host")
+            return func(*args, **(kwargs or {}))
+
+    tr = _trainer(recipe.rsplit("_", 1)[0], 3, extra)
+    _fill(tr)
+    batches = tr.buffer.sample_many(4)
+    with NoHostReads():
+        for td in batches:  # TD3's delayed actor step and target update included
+            out = tr.learner.update(td)
+            assert out and all(isinstance(v, torch.Tensor) for v in out.values())

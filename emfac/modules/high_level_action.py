@@ -115,7 +115,9 @@ class HighLevelActionEncoder(TensorDictModuleBase):
     def _type_features(self, types: torch.Tensor, params: dict | None = None) -> torch.Tensor:
         types = types.long()
         if self.embedding is None:
-            return F.one_hot(types, self.n_types).float()
+            # a comparison, not F.one_hot, which reads the types' range back to the host
+            levels = torch.arange(self.n_types, device=types.device)
+            return (types.unsqueeze(-1) == levels).float()
         w = self.embedding.weight if params is None else params["embedding.weight"]
         return F.embedding(types, w)
 
