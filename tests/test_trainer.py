@@ -4,7 +4,6 @@ import os
 import sys
 import traceback
 from pathlib import Path
-from unittest import mock
 
 import pytest
 import torch
