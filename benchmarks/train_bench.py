@@ -23,6 +23,16 @@ from emfac.envs import make_env
 from emfac.recipes import compose
 from emfac.trainer import Trainer
 
+# the straightforward TorchRL pipeline: TorchRL's MultiAgentMLP (which takes the type as the
+# observation's scalar, not as a one-hot) and TD3Loss unmodified; the recipe's other settings
+STOCK_OVERRIDES = {"td3": ["algo.mlp=multiagent_mlp", "algo.type_input=scalar",
+                           "algo.loss=td3_stock"],
+                   "ddpg": ["algo.mlp=multiagent_mlp", "algo.type_input=scalar"]}
+
+
+def stock_overrides(algo: str) -> list[str]:
+    return STOCK_OVERRIDES["td3" if "td3" in algo else "ddpg"]
+
 
 def env_fps(cfg, steps=100):
     env = make_env(cfg, int(cfg.env.num_envs), seed=0)
@@ -88,9 +98,7 @@ def main(argv=None):
                      "frames_per_s": env_fps(base)})
         variants = [(algo, []) for algo in a.algos]
         if a.stock:
-            variants += [(algo + " stock", ["algo.mlp=multiagent_mlp"] +
-                          (["algo.loss=td3_stock"] if "td3" in algo else []))
-                         for algo in a.algos]
+            variants += [(algo + " stock", stock_overrides(algo)) for algo in a.algos]
         for name, extra in variants:
             algo = name.split()[0]
             cfg = compose(f"{algo}_{n}v{n}", ["trainer.progress=false", *extra])

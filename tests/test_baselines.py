@@ -129,6 +129,21 @@ def test_agent_forward_is_the_whole_network_s_row(shared, agent_id):
         assert not torch.allclose(up.agent_forward(mlp, x[:, 0], 1, 4), full[:, 0])
 
 
+@pytest.mark.parametrize("shared", [False, True])
+def test_torchrl_multiagent_mlp_shares_as_the_recipe_says(shared):
+    from torchrl.modules import MultiAgentMLP
+
+    from emfac.modules.mlp import make_mlp
+
+    torch.manual_seed(0)
+    mlp = make_mlp("multiagent_mlp", 3, 6, 2, hidden=(8,), share_params=shared)
+    assert isinstance(mlp, MultiAgentMLP)
+    same = mlp(torch.rand(5, 1, 6).expand(5, 3, 6))  # one input for every agent
+    assert torch.allclose(same[:, 0], same[:, 1]) == shared
+    with pytest.raises(ValueError, match="type_input=onehot"):
+        make_mlp("multiagent_mlp", 3, 6, 2, hidden=(8,), type_index=5)
+
+
 def test_agent_step_changes_only_that_agent(monkeypatch):
     trainer = _trainer("haddpg_5v5", ["algo.actor_update=sequential_fixed",
                                       "algo.share_params=false"])

@@ -21,16 +21,19 @@ CONTROLS = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
 NAMED = {"memoryless": ("algo.planner_memory=false",)}
 
 
-def fill_blocks(text: str, blocks: dict[str, str], prefix: str = "report") -> str:
+def fill_blocks(text: str, blocks: dict[str, str], prefix: str = "report",
+                keep_others: bool = False) -> str:
     """``text`` with the body of every ``<prefix>:<name>`` block (the lines between
     ``<!-- <prefix>:<name> -->`` and ``<!-- /<prefix>:<name> -->``) replaced by
-    ``blocks[name]``; a block not in ``blocks`` is an error (a misspelt name would silently
-    stay old)."""
+    ``blocks[name]``. A block not in ``blocks`` is an error (a misspelt name would silently
+    stay old) unless ``keep_others``, where it stays as it is."""
     pattern = re.compile(rf"(<!-- {prefix}:(?P<name>[\w-]+) -->\n)(?P<body>.*?)"
                          rf"(<!-- /{prefix}:(?P=name) -->)", re.DOTALL)
 
     def body(m):
         name = m.group("name")
+        if name not in blocks and keep_others:
+            return m.group(0)
         if name not in blocks:
             raise ExperimentError(f"unknown {prefix} block {name!r}; known: {sorted(blocks)}")
         return m.group(1) + blocks[name] + m.group(4)

@@ -186,21 +186,22 @@ def make_mlp(kind: str, n_agents: int, in_features: int, out_features: int,
              hidden: Sequence[int], activation: str = "relu",
              out_activation: str | None = None, **options) -> nn.Module:
     """``kind``: ``per_agent`` (PerAgentMLP, the default; ``options`` are its keyword
-    options) or ``multiagent_mlp`` (TorchRL's ``MultiAgentMLP(share_params=False)``, kept for
-    comparison: same maths, slower here, no options)."""
+    options) or ``multiagent_mlp`` (TorchRL's ``MultiAgentMLP``, kept for comparison: same
+    maths, slower here; of the options only ``share_params``)."""
     if kind == "per_agent":
         return PerAgentMLP(n_agents, in_features, out_features, hidden, activation,
                            out_activation, **options)
     if kind == "multiagent_mlp":
         from torchrl.modules import MultiAgentMLP
 
-        if (options.get("share_params") or options.get("type_index") is not None
+        if (options.get("agent_id") or options.get("type_index") is not None
                 or options.get("input_norm") or options.get("init", "default") != "default"):
-            raise ValueError("algo.mlp=multiagent_mlp supports none of share_params, "
-                             "type_input=onehot, input_norm, init=orthogonal")
+            raise ValueError("algo.mlp=multiagent_mlp supports none of type_input=onehot, "
+                             "input_norm, init=orthogonal, nor a shared critic of the global "
+                             "state (it would need the agent's index)")
         net = MultiAgentMLP(
             n_agent_inputs=in_features, n_agent_outputs=out_features, n_agents=n_agents,
-            centralized=False, share_params=False, depth=len(hidden), num_cells=list(hidden),
+            centralized=False, share_params=bool(options.get("share_params")), depth=len(hidden), num_cells=list(hidden),
             activation_class={"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}[activation],
         )
         return _Tail(net, ACTIVATIONS[out_activation]()) if out_activation else net
