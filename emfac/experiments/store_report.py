@@ -212,7 +212,7 @@ def ablation_block(groups, stats, budget, scale=20) -> str:
     for x, y in PAPER_ORDERINGS:
         p = stats.improvement(f"{budget}/{scale}/{x}>{y}", at[x], at[y])
         holds = {"ahead": "holds", "behind": "reversed", "not separated": "not separated",
-                 "-": "not trained (2 runs each needed)"}[verdict(p)]
+                 "-": f"too few runs ({len(at[x])} and {len(at[y])}; 2 each needed)"}[verdict(p)]
         orders.append([f"{ABLATION_NAMES[x]} > {ABLATION_NAMES[y]}", _p_cell(p), holds])
     return (_table(["variant", "paper (mean ± std over its seeds)", "runs",
                     "success IQM [95% CI]", "success mean ± std"], lines)
