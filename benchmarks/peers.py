@@ -265,15 +265,26 @@ def run_game(stock: bool, scale: int, seed: int, frames: int) -> dict:
             "success_rate": summary["success_rate"]}
 
 
+def _rates(r: dict, per: str, digits: int) -> dict:
+    """The cells every peer table has: the counts, the wall time and the two rates."""
+    return {per: r[per], "updates": r["updates"], "wall (s)": f"{r['wall_s']:.0f}",
+            f"{per}/s": f"{r[per] / r['wall_s']:.{digits}f}",
+            "updates/s": f"{r['updates'] / r['wall_s']:.1f}"}
+
+
+def _return(r: dict, digits: int) -> str:
+    return f"{r['return_mean']:.{digits}f} ± {r['return_std']:.{digits}f}"
+
+
 def table_game(rows: list[dict]) -> str:
-    episodes = rows[0]["episodes"] if rows else 0
-    lines = [("| scale | side | seed | frames | updates | wall (s) | frames/s | updates/s | "
-             f"success ({episodes} games) | return |"), "|" + "---|" * 10]
-    for r in rows:
-        lines.append(f"| {r['scale']}v{r['scale']} | {r['side']} | {r['seed']} | {r['frames']} "
-                     f"| {r['updates']} | {r['wall_s']:.0f} | {r['frames'] / r['wall_s']:.0f} "
-                     f"| {r['updates'] / r['wall_s']:.1f} | {r['success_rate']:.3f} | "
-                     f"{r['return_mean']:.2f} ± {r['return_std']:.2f} |")
+    from emfac.experiments.report import markdown_table
+
+    success = f"success ({rows[0]['episodes'] if rows else 0} games)"
+    text = markdown_table([{"scale": f"{r['scale']}v{r['scale']}", "side": r["side"],
+                            "seed": r["seed"], **_rates(r, "frames", 0),
+                            success: f"{r['success_rate']:.3f}", "return": _return(r, 2)}
+                           for r in rows])
+    lines = [text.rstrip("\n")]
     for scale in dict.fromkeys(r["scale"] for r in rows):
         ups = {side: sum(r["updates"] for r in rows if (r["scale"], r["side"]) == (scale, side))
                / sum(r["wall_s"] for r in rows if (r["scale"], r["side"]) == (scale, side))
@@ -289,29 +300,19 @@ def _label(r: dict) -> str:
 
 
 def table_navigation(rows: list[dict]) -> str:
-    episodes = rows[0]["episodes"] if rows else 0
-    header = ("| side | seed | frames | updates | wall (s) | frames/s | updates/s | "
-              f"return ({episodes} games, shared evaluation) |")
-    lines = [header, "|" + "---|" * 8]
-    for r in rows:
-        lines.append(f"| {_label(r)} | {r['seed']} | {r['frames']} | "
-                     f"{r['updates']} | {r['wall_s']:.0f} | {r['frames'] / r['wall_s']:.0f} | "
-                     f"{r['updates'] / r['wall_s']:.1f} | "
-                     f"{r['return_mean']:.2f} ± {r['return_std']:.2f} |")
-    return "\n".join(lines) + "\n"
+    from emfac.experiments.report import markdown_table
+
+    ret = f"return ({rows[0]['episodes'] if rows else 0} games, shared evaluation)"
+    return markdown_table([{"side": _label(r), "seed": r["seed"], **_rates(r, "frames", 0),
+                            ret: _return(r, 2)} for r in rows])
 
 
 def table(rows: list[dict]) -> str:
-    episodes = rows[0]["episodes"] if rows else 0
-    header = ("| side | seed | steps | updates | wall (s) | steps/s | updates/s | "
-              f"return ({episodes} episodes, shared evaluation) |")
-    lines = [header, "|" + "---|" * 8]
-    for r in rows:
-        lines.append(f"| {r['side']} | {r['seed']} | {r['steps']} | {r['updates']} | "
-                     f"{r['wall_s']:.0f} | {r['steps'] / r['wall_s']:.1f} | "
-                     f"{r['updates'] / r['wall_s']:.1f} | "
-                     f"{r['return_mean']:.0f} ± {r['return_std']:.0f} |")
-    return "\n".join(lines) + "\n"
+    from emfac.experiments.report import markdown_table
+
+    ret = f"return ({rows[0]['episodes'] if rows else 0} episodes, shared evaluation)"
+    return markdown_table([{"side": r["side"], "seed": r["seed"], **_rates(r, "steps", 1),
+                            ret: _return(r, 0)} for r in rows])
 
 
 def write_docs(text: str, path: Path = ROOT / "docs" / "performance.md",
