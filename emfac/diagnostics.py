@@ -2,6 +2,7 @@
 actor's action statistics per control paradigm (docs/learning.md).
 
     python -m emfac.diagnostics RUN_DIR [--games 64] [--head 50]
+    python -m emfac.diagnostics planner_20v20       # a scripted recipe needs no run
 
 Plays ``--games`` evaluation games with the deterministic actor (the evaluation seed) and
 records every live defender-step. For each one it compares the first critic's value
@@ -72,6 +73,7 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
                 "done": nxt.get(("defenders", "done")).squeeze(-1),
                 "live": live & ~finished.unsqueeze(-1),
                 "action": td.get(ACTION), "type": td.get(("defenders", "dynamics_type")),
+                "collided": nxt.get(("defenders", "collided")).squeeze(-1),
             })
             finished |= nxt["done"].reshape(games)
             if finished.all():
@@ -93,6 +95,7 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
             q_bias=(q - g).mean().item(), q_rmse=(q - g).pow(2).mean().sqrt().item(),
             q_mc_corr=torch.corrcoef(torch.stack([q, g]))[0, 1].item(),
         )
+    out.update(collision_stats(torch.stack([s["collided"] for s in steps]) & live, live))
     a = torch.stack([s["action"] for s in steps])  # (T, E, n, 2)
     ty = torch.stack([s["type"] for s in steps])
     from perimeter_defense.dynamics import PARADIGM_NAMES, dynamics_table
@@ -108,6 +111,35 @@ def rollout_stats(trainer, games: int = 64, head: int = 50) -> dict:
                                         .tolist()]
     if getattr(trainer.learner, "components", None) is not None:  # EMFAC's E_a, D_s, f_att, D_R
         out.update(encoder_stats(trainer.learner.components.encoder, a[live], ty[live]))
+    return out
+
+
+def collision_stats(collided: torch.Tensor, live: torch.Tensor, spawn_steps: int = 5) -> dict:
+    """Where the collisions happen, from ``collided`` and ``live`` ``(T, E, n)`` (decisions,
+    games, defenders): the collided share of live defender-steps; the games with any; the
+    share of collided defender-steps in the first ``spawn_steps`` decisions (defenders that
+    start close together); and how many decisions in a row a defender stays collided
+    (median and longest run), which tells a crossing (1-2) from a pair flying side by side.
+
+    >>> c = torch.tensor([1, 1, 1, 0, 0, 0, 1], dtype=torch.bool).view(7, 1, 1)
+    >>> collision_stats(c, torch.ones_like(c), spawn_steps=2)["collision_run_max"]
+    3
+    """
+    T, E, n = collided.shape
+    out = {"collision_rate": collided.sum().item() / max(int(live.sum()), 1),
+           "collision_games": int(collided.any(0).any(-1).sum())}
+    total = int(collided.sum())
+    if total == 0:
+        return out
+    out["collision_spawn_share"] = round(collided[:spawn_steps].sum().item() / total, 3)
+    # run lengths: a run starts where a step is collided and the one before it is not
+    flat = collided.reshape(T, E * n).T  # (E n, T)
+    start = flat & ~torch.nn.functional.pad(flat, (1, 0))[:, :-1]
+    end = flat & ~torch.nn.functional.pad(flat, (0, 1))[:, 1:]
+    t = torch.arange(T).expand_as(flat)
+    runs = (t[end] - t[start] + 1).float()  # starts and ends pair up row by row, in order
+    out["collision_run_median"] = runs.median().item()
+    out["collision_run_max"] = int(runs.max())
     return out
 
 
@@ -160,7 +192,7 @@ def encoder_stats(encoder, action: torch.Tensor, types: torch.Tensor,
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m emfac.diagnostics", description=__doc__)
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="a trained run's folder, or a scripted recipe's name")
     p.add_argument("--games", type=int, default=64)
     p.add_argument("--head", type=int, default=50)
     args = p.parse_args(argv)
@@ -168,8 +200,24 @@ def main(argv=None) -> int:
     from emfac.trainer import Trainer
 
     run_dir = Path(args.run_dir)
-    trainer = Trainer(load_run_config(run_dir), run_dir)
-    trainer.load_checkpoint()
+    if run_dir.is_dir():
+        trainer = Trainer(load_run_config(run_dir), run_dir)
+        trainer.load_checkpoint()
+    else:  # a scripted recipe (the planner, the rule-based defence) needs no run
+        import tempfile
+
+        from emfac.recipes import compose
+
+        from emfac.errors import RecipeError
+
+        try:
+            cfg = compose(args.run_dir)
+        except RecipeError as e:
+            p.error(f"{args.run_dir!r} is no run folder, and {e}")
+        trainer = Trainer(cfg, Path(tempfile.mkdtemp()))
+        if trainer.learn:
+            p.error(f"{args.run_dir!r} is neither a run folder nor a scripted recipe "
+                    "(a learner's statistics need its trained run)")
     print(json.dumps(rollout_stats(trainer, args.games, args.head), indent=2))
     return 0
 

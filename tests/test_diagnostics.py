@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from test_trainer_common import TINY, game  # noqa: F401
 
-from emfac.diagnostics import discounted_returns, encoder_stats, rollout_stats
+from emfac.diagnostics import collision_stats, discounted_returns, encoder_stats, rollout_stats
 from emfac.recipes import compose
 from emfac.trainer import Trainer
 
@@ -29,7 +29,26 @@ def test_rollout_stats_of_a_learner_and_of_the_script():
     shares = [v for k, v in out.items() if k.endswith("_saturated")]
     assert shares and all(0 <= x <= 1 for pair in shares for x in pair)
     script = Trainer(compose("rule_based_2v2", TINY + ["trainer.num_threads=1"]))
-    assert "q_mean" not in rollout_stats(script, games=4, head=10)
+    scripted = rollout_stats(script, games=4, head=10)
+    assert "q_mean" not in scripted and 0 <= scripted["collision_rate"] <= 1
+
+
+def test_collision_stats_by_hand():
+    """Defender (0, 0) collides at decisions 0, 1 and 4 (runs of 2 and 1), defender (1, 1) at
+    2-5 (a run of 4); a collided step of a defender that is not live does not count."""
+    c = torch.zeros(6, 2, 2, dtype=torch.bool)
+    c[[0, 1, 4], 0, 0] = True
+    c[2:6, 1, 1] = True
+    live = torch.ones_like(c)
+    out = collision_stats(c, live)
+    assert out["collision_rate"] == 7 / 24 and out["collision_games"] == 2
+    assert out["collision_spawn_share"] == round(6 / 7, 3)  # decisions 0-4
+    assert out["collision_run_median"] == 2 and out["collision_run_max"] == 4
+    live[5, 1, 1] = False
+    out = collision_stats(c & live, live)
+    assert out["collision_run_max"] == 3 and out["collision_rate"] == 6 / 23
+    assert collision_stats(torch.zeros_like(c), live) == {"collision_rate": 0.0,
+                                                          "collision_games": 0}
 
 
 def _affine_encoder(w_action: torch.Tensor):

@@ -168,6 +168,27 @@ def test_reward_components_against_hand_computed_values():
     assert out[GROUP, "collided"].squeeze(-1).tolist() == [True, True, True]
 
 
+def test_proximity_term_against_hand_computed_values():
+    """reward_proximity: parked defenders 0.15 R and 0.3 R from defender 0, zone 2 d_safe =
+    0.2 R: only the first counts, with weight 1 - 0.15 / 0.2 = 0.25; no one collides."""
+    def rewards(**kw):
+        env = _constructed(n=3, m=3, types=(VELOCITY_TYPE,) * 3, **kw)
+        env.params.speed[VELOCITY_TYPE] = 0.0
+        d_pos = [[0, 0, 0.5], [0, 0.15, 0.5], [0, -0.3, 0.5]]
+        a_pos = [[0.9, 0, 0.5], [0, 3.0, 0.5], [0, -3.0, 0.5]]
+        _place(env, d_pos, a_pos, d_target=[0, 1, 2])
+        return _step(env)[GROUP, "reward"].squeeze(-1)
+
+    paper, shaped = rewards(), rewards(reward_proximity=-0.3)
+    near = 1 - 0.15 / 0.2
+    assert (shaped - paper).tolist() == pytest.approx([-0.3 * near, -0.3 * near, 0.0], abs=1e-5)
+    # the reach is a setting: at 4 d_safe (0.4 R) the 0.3 R pair counts too
+    wide = rewards(reward_proximity=-0.3, proximity_margin=4.0)
+    assert (wide - paper).tolist() == pytest.approx(
+        [-0.3 * ((1 - 0.15 / 0.4) + (1 - 0.3 / 0.4)), -0.3 * (1 - 0.15 / 0.4),
+         -0.3 * (1 - 0.3 / 0.4)], abs=1e-5)
+
+
 def test_constructed_capture_is_counted_once_with_its_bonus():
     env = _constructed(n=1, m=2)
     cfg = env.cfg

@@ -62,7 +62,9 @@ def _training_config(recipe: str, overrides: tuple) -> dict:
 # was trained before the key existed. At that value a key is left out of a job's identity, so
 # adding an option (a new lever) neither renames nor stales the stored results; a job that
 # sets it to anything else is another job. A key's entry stays when its default changes later.
-ADDED_KEYS: dict[str, object] = {}
+ADDED_KEYS: dict[str, object] = {
+    "env.kwargs.reward_proximity": 0.0, "env.kwargs.proximity_margin": 2.0,
+}
 
 
 def _trained(flat: dict) -> dict:
@@ -71,9 +73,6 @@ def _trained(flat: dict) -> dict:
     the game's default: the same game either way), and without the ``ADDED_KEYS`` that are at
     their original value."""
     out = {k: v for k, v in flat.items() if not k.startswith(_PLACE_KEYS)}
-    for key, original in ADDED_KEYS.items():
-        if out.get(key, original) == original:
-            out.pop(key, None)
     if out.get("env.name") == "perimeter_defense":
         import dataclasses
 
@@ -81,6 +80,10 @@ def _trained(flat: dict) -> dict:
 
         for f in dataclasses.fields(GameConfig):
             out.setdefault(f"env.kwargs.{f.name}", json.loads(json.dumps(f.default)))
+    # after the game's defaults: a field added to the game is an added key too
+    for key, original in ADDED_KEYS.items():
+        if out.get(key, original) == original:
+            out.pop(key, None)
     return out
 
 

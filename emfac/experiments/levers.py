@@ -36,6 +36,9 @@ LEVERS = {
     # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
     # than d_safe per step): the success and collision rates stay the measures
     "collision_x10": ("env.kwargs.reward_collision=-0.3",),
+    # a penalty that ramps up inside twice d_safe (as the planner's avoidance zone), so the
+    # pairs that fly side by side for several decisions are pushed apart before they collide
+    "proximity": ("env.kwargs.reward_proximity=-0.3",),
     # an asymmetric critic: the own observation and action and the simulator's state (the
     # attackers' velocities among it); the actor reads what it read
     "asymmetric_critic": ("algo.critic_input=local_state",),

@@ -119,6 +119,12 @@ class GameConfig:
     """alpha_3, times the decrease of the distance to the assigned attacker."""
     reward_collision: float = -0.03
     """alpha_4, per other live defender within the safety distance."""
+    reward_proximity: float = 0.0
+    """Beyond the paper (0: its reward): per other live defender within
+    ``proximity_margin * safety_distance``, times ``1 - d / (proximity_margin * d_safe)``, a
+    penalty that ramps up before a collision instead of starting at it."""
+    proximity_margin: float = 2.0
+    """The proximity term's reach, in safety distances (the planner's avoidance zone)."""
 
     def validate(self, n_defenders: int, n_attackers: int) -> None:
         """Raise ValueError naming the field for anything the game cannot be played with."""
@@ -128,7 +134,7 @@ class GameConfig:
             raise ValueError(f"n_attackers must be an integer >= 1, got {n_attackers!r}")
         for name in (
             "radius", "attacker_speed", "speed_scale", "dt", "capture_radius",
-            "perimeter_tolerance", "safety_distance", "wind_reference_height",
+            "perimeter_tolerance", "safety_distance", "proximity_margin", "wind_reference_height",
             "wind_roughness", "wind_length_scale", "obs_far_distance",
         ):
             value = getattr(self, name)

@@ -317,6 +317,10 @@ class PerimeterDefenseEnv(ObservationMixin, AttackerPlanning, DeploymentFaults, 
             + cfg.reward_approach * (self.d_dist - d_now)
             + cfg.reward_collision * n_close
         ) * live
+        if cfg.reward_proximity:  # off (the paper's reward) it costs nothing in the step
+            zone = cfg.proximity_margin * cfg.safety_distance
+            near = (1 - pair["distance"] / zone).clamp_min(0) * pair["live"]
+            reward = reward + cfg.reward_proximity * near.sum(-1) * live
         self.d_dist = torch.where(live, d_now, self.d_dist)
         self.d_return += reward
         self.d_collided = n_close > 0
