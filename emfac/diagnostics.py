@@ -206,9 +206,8 @@ def main(argv=None) -> int:
     else:  # a scripted recipe (the planner, the rule-based defence) needs no run
         import tempfile
 
-        from emfac.recipes import compose
-
         from emfac.errors import RecipeError
+        from emfac.recipes import compose
 
         try:
             cfg = compose(args.run_dir)
