@@ -128,14 +128,22 @@ def run_ours(seed: int, steps: int, eval_episodes: int, eval_seed: int) -> dict:
             "updates": summary["updates"], **ev}
 
 
+def _run_peer_script(python: Path, script: str, *args) -> dict:
+    """``benchmarks/<script>`` under the peer's ``python`` on one thread: the JSON object of
+    its last output line, or an exit with the tail of its error output."""
+    out = subprocess.run([str(python), str(ROOT / "benchmarks" / script), *map(str, args)],
+                         check=False, capture_output=True, text=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if out.returncode != 0:
+        tail = "\n".join(out.stderr.strip().splitlines()[-20:])
+        raise SystemExit(f"benchmarks/{script} failed ({out.returncode}):\n{tail}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def run_peer(python: Path, seed: int, steps: int, eval_episodes: int, eval_seed: int) -> dict:
     """Stable-Baselines3's TD3 in its own environment (``benchmarks/peer_sb3.py``)."""
-    out = subprocess.run(
-        [str(python), str(ROOT / "benchmarks" / "peer_sb3.py"), "--seed", str(seed),
-         "--steps", str(steps), "--eval-episodes", str(eval_episodes),
-         "--eval-seed", str(eval_seed)],
-        check=True, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _run_peer_script(python, "peer_sb3.py", "--seed", seed, "--steps", steps,
+                            "--eval-episodes", eval_episodes, "--eval-seed", eval_seed)
 
 
 # this trainer's navigation recipes beside BenchMARL's settings (benchmarks/peer_benchmarl.py):
@@ -219,16 +227,9 @@ def run_ours_navigation(algo: str, seed: int, frames: int, eval_episodes: int,
 def run_peer_navigation(python: Path, algo: str, seed: int, frames: int, eval_episodes: int,
                         eval_seed: int) -> dict:
     """BenchMARL's ``algo`` in its own environment (``benchmarks/peer_benchmarl.py``)."""
-    out = subprocess.run(
-        [str(python), str(ROOT / "benchmarks" / "peer_benchmarl.py"), "--algo", algo,
-         "--seed", str(seed), "--frames", str(frames), "--eval-episodes", str(eval_episodes),
-         "--eval-seed", str(eval_seed)],
-        check=False, capture_output=True, text=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"})
-    if out.returncode != 0:
-        tail = "\n".join(out.stderr.strip().splitlines()[-20:])
-        raise SystemExit(f"benchmarks/peer_benchmarl.py failed ({out.returncode}):\n{tail}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _run_peer_script(python, "peer_benchmarl.py", "--algo", algo, "--seed", seed,
+                            "--frames", frames, "--eval-episodes", eval_episodes,
+                            "--eval-seed", eval_seed)
 
 
 GAME_COMMON = ["trainer.num_threads=1", "trainer.progress=false",

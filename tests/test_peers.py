@@ -83,3 +83,20 @@ def test_the_game_case_runs_both_pipelines_on_the_same_games(monkeypatch):
     assert rows[0]["side"] != rows[1]["side"]
     text = peers.table_game(rows)
     assert text.count("| 5v5 |") == 2 and "x the stock pipeline's updates per second" in text
+
+
+def test_a_peer_script_gives_its_last_json_line_or_its_error(monkeypatch, tmp_path):
+    """benchmarks.peers._run_peer_script: the last output line of a peer's script is its
+    result; a failing script ends the benchmark with its error output's tail."""
+    import sys
+
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "benchmarks" / "ok.py").write_text(
+        "import os, sys\nprint('training...')\nprint('{\"threads\": \"%s\", \"args\": %d}' % "
+        "(os.environ['OMP_NUM_THREADS'], len(sys.argv) - 1))\n")
+    (tmp_path / "benchmarks" / "bad.py").write_text("raise RuntimeError('no vmas here')\n")
+    monkeypatch.setattr(peers, "ROOT", tmp_path)
+    assert peers._run_peer_script(Path(sys.executable), "ok.py", "--seed", 3) == {
+        "threads": "1", "args": 2}
+    with pytest.raises(SystemExit, match=r"(?s)bad.py failed \(1\).*no vmas here"):
+        peers._run_peer_script(Path(sys.executable), "bad.py")
