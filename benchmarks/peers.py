@@ -334,6 +334,19 @@ def _note(command: str) -> str:
             f"average {load[0]:.1f} at the end; command: `{command}`.\n")
 
 
+def _in_turn(sides: list, k: int) -> list:
+    """``sides`` in order for the ``k``-th repetition, reversed for every other one: neither
+    side always runs first on a machine whose load drifts."""
+    return sides if k % 2 == 0 else sides[::-1]
+
+
+def _publish(text: str, note: str, name: str, a) -> None:
+    """Print a case's table and its note; with ``--write-docs`` also into its docs block."""
+    print(text + note)
+    if a.write_docs:
+        write_docs(text + note, name=name)
+
+
 def case_pendulum_sb3(a) -> list[dict]:
     python = peer_python("sb3")
     if isinstance(python, str):
@@ -343,7 +356,7 @@ def case_pendulum_sb3(a) -> list[dict]:
     rows = []
     for i, seed in enumerate(a.seeds):
         sides = [(run_ours, ()), (run_peer, (python,))]
-        for fn, head in (sides if i % 2 == 0 else sides[::-1]):
+        for fn, head in _in_turn(sides, i):
             rows.append(fn(*head, seed, a.steps, episodes, a.eval_seed))
             r = rows[-1]
             print(f"{r['side']}, seed {seed}: {r['wall_s']:.0f} s, "
@@ -351,9 +364,7 @@ def case_pendulum_sb3(a) -> list[dict]:
     text = table(rows)
     note = _note(f"python -m benchmarks.peers --seeds {' '.join(map(str, a.seeds))} "
                  f"--steps {a.steps}")
-    print(text + note)
-    if a.write_docs:
-        write_docs(text + note, name="pendulum_sb3")
+    _publish(text, note, "pendulum_sb3", a)
     return rows
 
 
@@ -367,7 +378,7 @@ def case_navigation_benchmarl(a) -> list[dict]:
     for i, seed in enumerate(a.seeds):
         for j, algo in enumerate(a.algos):
             sides = [(run_ours_navigation, ()), (run_peer_navigation, (python,))]
-            for fn, head in (sides if (i + j) % 2 == 0 else sides[::-1]):
+            for fn, head in _in_turn(sides, i + j):
                 rows.append(fn(*head, algo, seed, a.frames, episodes, a.eval_seed))
                 r = rows[-1]
                 print(f"{_label(r)}, seed {seed}: {r['wall_s']:.0f} s, "
@@ -381,9 +392,7 @@ def case_navigation_benchmarl(a) -> list[dict]:
                  f"--frames {a.frames}")
     if len(games) > 1:
         note += "\nThe sides did not play the same evaluation games (first observations differ).\n"
-    print(text + note)
-    if a.write_docs:
-        write_docs(text + note, name="navigation_benchmarl")
+    _publish(text, note, "navigation_benchmarl", a)
     return rows
 
 
@@ -393,8 +402,7 @@ def case_game_stock(a) -> list[dict]:
     rows = []
     for scale in a.scales:
         for i, seed in enumerate(a.seeds):
-            sides = [False, True] if i % 2 == 0 else [True, False]
-            for stock in sides:
+            for stock in _in_turn([False, True], i):
                 rows.append(run_game(stock, scale, seed, a.game_frames))
                 r = rows[-1]
                 print(f"{r['side']} {scale}v{scale}, seed {seed}: {r['wall_s']:.0f} s, "
@@ -404,9 +412,7 @@ def case_game_stock(a) -> list[dict]:
     note = _note(f"python -m benchmarks.peers --cases game_stock --scales "
                  f"{' '.join(map(str, a.scales))} --seeds {' '.join(map(str, a.seeds))} "
                  f"--game-frames {a.game_frames}")
-    print(text + note)
-    if a.write_docs:
-        write_docs(text + note, name="game_stock")
+    _publish(text, note, "game_stock", a)
     return rows
 
 
