@@ -120,6 +120,9 @@ def collision_stats(collided: torch.Tensor, live: torch.Tensor, spawn_steps: int
     share of collided defender-steps in the first ``spawn_steps`` decisions (defenders that
     start close together); and how many decisions in a row a defender stays collided
     (median and longest run), which tells a crossing (1-2) from a pair flying side by side.
+    A step counts as collided when the defender is within d_safe of another at the end of the
+    decision; the runs' ``collision_rate`` counts every simulation step, so the two differ
+    by the collisions that begin and end inside one action repeat.
 
     >>> c = torch.tensor([1, 1, 1, 0, 0, 0, 1], dtype=torch.bool).view(7, 1, 1)
     >>> collision_stats(c, torch.ones_like(c), spawn_steps=2)["collision_run_max"]
