@@ -394,3 +394,21 @@ def test_a_result_keyed_with_a_key_that_no_longer_counts_is_the_jobs(tmp_path):
     (store / f"{old_key}.json").write_text(json.dumps({**stored, "config": old}))
     status, _, why = job_store.lookup(j, store)
     assert status == "stale" and "trainer.gamma" in why and "vmap" not in why
+
+
+def test_every_lever_composes_and_sets_what_it_says():
+    """Each entry of levers.LEVERS is a valid change of a recipe: it composes, passes the
+    recipe's validation and the game's, and leaves each key at the value it names."""
+    from omegaconf import OmegaConf
+    from perimeter_defense import GameConfig
+
+    from emfac.experiments.levers import LEVERS
+    from emfac.recipes import compose, validate
+
+    for name, overrides in LEVERS.items():
+        cfg = compose("itd3_5v5", list(overrides))
+        validate(cfg)
+        GameConfig(**OmegaConf.to_container(cfg.env.kwargs, resolve=True)).validate(5, 5)
+        for o in overrides:
+            key, value = o.split("=", 1)
+            assert str(OmegaConf.select(cfg, key)).lower() == value.lower(), (name, key)

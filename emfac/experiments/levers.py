@@ -39,6 +39,11 @@ LEVERS = {
     # a penalty that ramps up inside twice d_safe (as the planner's avoidance zone), so the
     # pairs that fly side by side for several decisions are pushed apart before they collide
     "proximity": ("env.kwargs.reward_proximity=-0.3",),
+    # the capture bonus against the approach term (alpha_2 three times the paper's), and the
+    # whole reward's scale (every alpha a tenth: the critic's targets a tenth as large)
+    "capture_x3": ("env.kwargs.reward_capture=30.0",),
+    "reward_x0.1": ("env.kwargs.reward_step=-0.001", "env.kwargs.reward_capture=1.0",
+                    "env.kwargs.reward_approach=1.0", "env.kwargs.reward_collision=-0.003"),
     # an asymmetric critic: the own observation and action and the simulator's state (the
     # attackers' velocities among it); the actor reads what it read
     "asymmetric_critic": ("algo.critic_input=local_state",),
