@@ -349,7 +349,8 @@ def test_an_added_key_at_its_original_value_renames_and_stales_nothing(monkeypat
 
     stored = job_store.training_config("itd3_5v5", ("seed=0",))
     stored.pop("algo.action_penalty")  # a result stored before the key existed
-    monkeypatch.setattr(job_store, "ADDED_KEYS", {"algo.action_penalty": 0.0})
+    monkeypatch.setattr(job_store, "ADDED_KEYS",
+                        {**job_store.ADDED_KEYS, "algo.action_penalty": 0.0})
     job_store._training_config.cache_clear()
     try:
         want = job_store.training_config("itd3_5v5", ("seed=0",))
