@@ -129,9 +129,9 @@ def collision_stats(collided: torch.Tensor, live: torch.Tensor, spawn_steps: int
     3
     """
     T, E, n = collided.shape
-    out = {"collision_rate": collided.sum().item() / max(int(live.sum()), 1),
-           "collision_games": int(collided.any(0).any(-1).sum())}
     total = int(collided.sum())
+    out = {"collision_rate": total / max(int(live.sum()), 1),
+           "collision_games": int(collided.any(0).any(-1).sum())}
     if total == 0:
         return out
     out["collision_spawn_share"] = round(collided[:spawn_steps].sum().item() / total, 3)
@@ -207,8 +207,6 @@ def main(argv=None) -> int:
         trainer = Trainer(load_run_config(run_dir), run_dir)
         trainer.load_checkpoint()
     else:  # a scripted recipe (the planner, the rule-based defence) needs no run
-        import tempfile
-
         from emfac.errors import RecipeError
         from emfac.recipes import compose
 
@@ -216,10 +214,10 @@ def main(argv=None) -> int:
             cfg = compose(args.run_dir)
         except RecipeError as e:
             p.error(f"{args.run_dir!r} is no run folder, and {e}")
-        trainer = Trainer(cfg, Path(tempfile.mkdtemp()))
-        if trainer.learn:
+        if cfg.algo.learn:
             p.error(f"{args.run_dir!r} is neither a run folder nor a scripted recipe "
                     "(a learner's statistics need its trained run)")
+        trainer = Trainer(cfg)
     print(json.dumps(rollout_stats(trainer, args.games, args.head), indent=2))
     return 0
 
