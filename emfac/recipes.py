@@ -308,6 +308,8 @@ def validate(cfg: DictConfig) -> None:
         need(isinstance(v, int) and v > 0, f"trainer.{key} must be a positive integer, got {v!r}")
     need(isinstance(t.updates_per_batch, int) and t.updates_per_batch >= 0,
          "trainer.updates_per_batch must be an integer >= 0")
+    need(isinstance(t.n_step, int) and t.n_step >= 1,
+         f"trainer.n_step must be an integer >= 1, got {t.n_step!r}")
     n = cfg.env.n_defenders
     need(isinstance(n, int) and n >= 1, f"env.n_defenders must be a positive integer, got {n!r}")
     E = cfg.env.num_envs

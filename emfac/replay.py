@@ -18,6 +18,17 @@ about 20 steps. TorchRL's own ``Collector(compact_obs=True)`` + ``NextStateRecon
 does not fit uniform replay: with a random sampler the reconstructed next observation is
 mostly NaN, and it drops the terminal observation a truncated episode bootstraps from.
 
+N-step returns (``n_step > 1``; Sutton, 1988): a stored transition's reward is the discounted
+sum of the agent's next ``k <= n_step`` rewards and its next observation the one ``k`` steps
+ahead, where the window of ``k`` steps stops at the game's end, at the batch's end (the next
+batch is not here yet) and, for each agent, at its own done: an agent's sum takes no reward
+after its done step, its ``done`` / ``terminated`` are those of that step, so a defender that
+captured at ``t + 1`` is not bootstrapped from ``t + k``. ``k`` is stored under ``STEPS_KEY``
+(per agent) and ``TEAM_STEPS_KEY`` (per transition), where TorchRL's TD(0) estimator reads it
+to discount the bootstrap by ``gamma ** k`` (``steps_to_next_obs``). With ``keep_one_step``
+the one-step reward and next observation stay under ``ONE_STEP`` (EMFAC's representation loss
+models one step of the game, whatever the critic's target).
+
 Observation features (``add_obs_feature(key, fn)``): a fixed function of a stored
 observation (for example the attention weights of a frozen f_att) computed at most once per
 stored observation, lazily when a sample first needs it, kept beside the frame ring, and
@@ -38,16 +49,72 @@ NEXT_KEYS = (("defenders", "reward"), ("defenders", "done"), ("defenders", "term
 ROOT_KEYS = (("defenders", "action"),)
 ACTING_KEY = ("defenders", "acting")
 """(..., n, 1) bool: the defender was live when it acted (not done at the step's start)."""
+STEPS_KEY = ("defenders", "steps_to_next_obs")
+"""(..., n, 1) float: how many steps ahead the stored next observation is (n-step returns)."""
+TEAM_STEPS_KEY = "steps_to_next_obs"
+"""(..., 1) float: the same, per transition (a team critic's rows)."""
+ONE_STEP = "one_step"
+"""The one-step reward and next observation of an n-step transition (``keep_one_step``)."""
+
+
+def n_step_transitions(batch: TensorDict, n_step: int, gamma: float) -> dict:
+    """The n-step targets of a collected batch ``(E, T)`` (see the module doc).
+
+    Returns ``reward``, ``done``, ``terminated`` (shaped as the batch's ``("next",
+    "defenders", ...)`` entries, ``(E, T, n, 1)``), ``steps`` (``(E, T)`` long, ``k`` in ``1
+    .. n_step``) and ``last`` (``(E, T)`` long: the step ``t + k - 1`` whose next observation
+    the transition bootstraps from).
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> r = torch.tensor([1.0, 2.0, 4.0]).reshape(1, 3, 1, 1)
+    >>> d = torch.tensor([False, True, True]).reshape(1, 3, 1, 1)
+    >>> b = TensorDict({"next": {("defenders", "reward"): r, ("defenders", "done"): d,
+    ...                          ("defenders", "terminated"): d,
+    ...                          "done": torch.zeros(1, 3, 1, dtype=torch.bool)}}, [1, 3])
+    >>> out = n_step_transitions(b, 3, 0.5)  # the agent is done at the second step
+    >>> out["reward"].flatten().tolist(), out["steps"].flatten().tolist()
+    ([2.0, 2.0, 4.0], [2, 1, 1])
+    """
+    nxt = batch.get("next")
+    reward = nxt.get(("defenders", "reward"))
+    agent_done = nxt.get(("defenders", "done"))
+    agent_terminated = nxt.get(("defenders", "terminated"))
+    E, T = batch.shape
+    game_done = nxt.get("done").reshape(E, T)
+    t = torch.arange(T, device=reward.device)
+    ret = torch.zeros_like(reward)
+    done, terminated = torch.zeros_like(agent_done), torch.zeros_like(agent_terminated)
+    steps = torch.zeros(E, T, dtype=torch.long, device=reward.device)
+    in_game = torch.ones(E, T, dtype=torch.bool, device=reward.device)  # no game end so far
+    live = torch.ones_like(agent_done)  # the agent not done so far in the window
+    for j in range(n_step):
+        src = (t + j).clamp(max=T - 1)
+        valid = in_game & (t + j < T)
+        counts = valid.reshape(E, T, *(1,) * (reward.ndim - 2)) & live
+        ret = ret + torch.where(counts, reward[:, src] * gamma ** j, torch.zeros_like(ret))
+        done = done | (counts & agent_done[:, src])
+        terminated = terminated | (counts & agent_terminated[:, src])
+        steps = steps + valid
+        live = live & ~agent_done[:, src]
+        in_game = valid & ~game_done[:, src]
+    return {"reward": ret, "done": done, "terminated": terminated, "steps": steps,
+            "last": t + steps - 1}
 
 
 class ObsOnceReplay:
     def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
                  n_agents: int, margin: float = 0.05, store_acting: bool = False,
-                 extra_keys: tuple = (), device="cpu"):
+                 extra_keys: tuple = (), n_step: int = 1, gamma: float = 0.99,
+                 keep_one_step: bool = False, device="cpu"):
         self.capacity = int(capacity)
         self.device = torch.device(device)  # both rings and every sample live here
         self.store_acting = store_acting  # keep ACTING_KEY (the losses' done-agent mask)
         self.extra_keys = tuple(extra_keys)  # more root keys to keep (a teacher's action)
+        self.n_step, self.gamma = int(n_step), float(gamma)
+        if self.n_step < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step}")
+        self.keep_one_step = bool(keep_one_step) and self.n_step > 1
         self.batch_size = int(batch_size)
         self.n_agents = n_agents
         self.obs_capacity = math.ceil(capacity * (1 + 1 / steps_per_batch + margin))
@@ -101,6 +168,20 @@ class ObsOnceReplay:
         if self.store_acting:
             done = batch.get(("defenders", "done"))
             tr.set(ACTING_KEY, ~done.reshape(E * T, *done.shape[2:]))
+        if self.n_step > 1:
+            if self.keep_one_step:
+                tr.set((ONE_STEP, "defenders", "reward"), tr.get(("next", "defenders", "reward")))
+                tr.set("one_step_index", g_next.clone())
+            multi = n_step_transitions(batch, self.n_step, self.gamma)
+            for key in ("reward", "done", "terminated"):
+                value = multi[key]
+                tr.set(("next", "defenders", key), value.reshape(E * T, *value.shape[2:]))
+            steps = multi["steps"].reshape(E * T, 1).to(torch.float32)
+            tr.set(TEAM_STEPS_KEY, steps)
+            per_agent = tr.get(("next", "defenders", "reward")).shape
+            tr.set(STEPS_KEY, steps.reshape(E * T, *(1,) * (len(per_agent) - 1))
+                   .expand(per_agent).clone())
+            g_next = g_next.reshape(E, T).gather(1, multi["last"]).reshape(E * T)
         tr.set("obs_index", g_cur)
         tr.set("next_index", g_next)
         self.transitions.extend(tr)
@@ -129,9 +210,11 @@ class ObsOnceReplay:
         pos, next_pos = tr["obs_index"] % self.obs_capacity, tr["next_index"] % self.obs_capacity
         obs = self.frames.get(pos)
         nxt = self.frames.get(next_pos)
-        out = tr.exclude("obs_index", "next_index")
+        out = tr.exclude("obs_index", "next_index", "one_step_index")
         out.update(obs)
         out["next"].update(nxt)
+        if self.keep_one_step:
+            out[ONE_STEP].update(self.frames.get(tr["one_step_index"] % self.obs_capacity))
         for key, feature in self.features.items():
             feature.fill(self.frames, torch.cat([pos, next_pos]))
             out.set(key, feature.values[pos])

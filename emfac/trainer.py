@@ -97,7 +97,8 @@ class Trainer:
         self.buffer = ObsOnceReplay(
             cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"],
             store_acting=self.learner.store_acting, extra_keys=self.learner.replay_keys,
-            device=self.device)
+            n_step=cfg.trainer.n_step, gamma=cfg.trainer.gamma,
+            keep_one_step=self.learner.needs_one_step, device=self.device)
         self.learner.attach_replay(self.buffer)
         sigma = float(cfg.algo.exploration_noise)
         self.noise = AdditiveGaussianModule(

@@ -90,6 +90,8 @@ trainer:
   batch_size: 256
   buffer_size: 100000
   gamma: 0.99
+  n_step: 1                  # n-step returns (emfac/replay.py): the window stops at each
+                             # agent's own done; 1 is TD(0), the paper's
   tau: 0.05                  # paper: 0.005 (a 400-update lag at policy_delay 2)
   actor_lr: 0.0005
   critic_lr: 0.001

@@ -87,6 +87,7 @@ def test_overrides_apply():
     ("itd3_5x5", [], "not of the form <n>v<n>"),
     ("itd3_5v6", [], "same positive number"),
     ("itd3_5v5", ["trainer.total_frames=0"], "trainer.total_frames"),
+    ("itd3_5v5", ["trainer.n_step=0"], "trainer.n_step must be an integer >= 1"),
 ])
 def test_bad_input_is_a_clear_error(name, overrides, needle):
     with pytest.raises(RecipeError) as e:

@@ -1,5 +1,6 @@
 """ObsOnceReplay: every sample is a transition the collector saw, observation for observation."""
 import torch
+from tensordict import TensorDict
 from test_trainer_common import TINY, game  # noqa: F401
 
 from emfac.recipes import compose
@@ -120,3 +121,106 @@ def test_a_saved_buffer_holds_only_its_filled_part_and_round_trips(tmp_path):
         n = len(buf)  # past it the storage is uninitialised memory
         assert torch.equal(loaded.transitions._storage._storage["obs_index"][:n],
                            buf.transitions._storage._storage["obs_index"][:n])
+
+
+# -- n-step returns --------------------------------------------------------------------------
+def _nstep_reference(reward, agent_done, agent_term, game_done, n, gamma):
+    """Per (e, t, i), by loops: the window runs until n steps, the batch's end or the game's
+    end, and the agent's sum stops after its own done step."""
+    E, T, N = reward.shape[:3]
+    out = {"reward": torch.zeros(E, T, N), "done": torch.zeros(E, T, N, dtype=torch.bool),
+           "terminated": torch.zeros(E, T, N, dtype=torch.bool),
+           "steps": torch.zeros(E, T, dtype=torch.long)}
+    for e in range(E):
+        for t in range(T):
+            k = 0
+            while k < n and t + k < T:
+                k += 1
+                if game_done[e, t + k - 1]:
+                    break
+            out["steps"][e, t] = k
+            for i in range(N):
+                total = 0.0
+                for j in range(k):
+                    total += gamma ** j * float(reward[e, t + j, i])
+                    if agent_done[e, t + j, i]:
+                        out["done"][e, t, i] = True
+                        out["terminated"][e, t, i] = bool(agent_term[e, t + j, i])
+                        break
+                out["reward"][e, t, i] = total
+    return out
+
+
+def test_n_step_targets_equal_a_loop_over_each_agents_own_window():
+    from emfac.replay import n_step_transitions
+
+    g = torch.Generator().manual_seed(0)
+    E, T, N, n, gamma = 3, 11, 4, 3, 0.9
+    reward = torch.randn(E, T, N, 1, generator=g)
+    game_done = torch.rand(E, T, generator=g) < 0.15
+    agent_done = torch.zeros(E, T, N, 1, dtype=torch.bool)
+    agent_term = torch.zeros_like(agent_done)
+    for e in range(E):  # sticky within a game, all done at the game's end, reset after it
+        live, captured = torch.ones(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
+        for t in range(T):
+            ends = (torch.rand(N, generator=g) < 0.25) & live
+            captured |= ends & (torch.rand(N, generator=g) < 0.5)  # others: spent, truncated
+            live &= ~ends
+            agent_term[e, t, :, 0] = captured
+            agent_done[e, t, :, 0] = ~live | game_done[e, t]
+            if game_done[e, t]:
+                live[:], captured[:] = True, False
+    batch = TensorDict({"next": {("defenders", "reward"): reward,
+                                 ("defenders", "done"): agent_done,
+                                 ("defenders", "terminated"): agent_term,
+                                 "done": game_done[..., None]}}, [E, T])
+    got = n_step_transitions(batch, n, gamma)
+    ref = _nstep_reference(reward[..., 0], agent_done[..., 0], agent_term[..., 0], game_done,
+                           n, gamma)
+    assert torch.equal(got["steps"], ref["steps"])
+    assert torch.equal(got["last"], torch.arange(T) + ref["steps"] - 1)
+    assert torch.allclose(got["reward"][..., 0], ref["reward"], atol=1e-6)
+    assert torch.equal(got["done"][..., 0], ref["done"])
+    assert torch.equal(got["terminated"][..., 0], ref["terminated"])
+    assert (ref["steps"] < n).any() and ref["done"].any() and ref["terminated"].any()
+    # a defender done inside the window is not bootstrapped, the others' windows run on
+    assert (ref["done"].any(-1) & ~ref["done"].all(-1)).any()
+    one = n_step_transitions(batch, 1, gamma)
+    assert torch.equal(one["reward"], reward) and torch.equal(one["done"], agent_done)
+
+
+def test_an_n_step_sample_is_the_collected_window_k_steps_ahead():
+    """On the real game, across game and batch ends: the sampled next observation is the one
+    ``k`` steps after the observation, the reward the agent's discounted window."""
+    from emfac.replay import ONE_STEP, STEPS_KEY, TEAM_STEPS_KEY
+
+    n, gamma = 3, 0.9
+    _, batches = _batches(steps=8, k=4)
+    buf = ObsOnceReplay(1000, 64, steps_per_batch=8, n_agents=3, n_step=n, gamma=gamma,
+                        keep_one_step=True)
+    ref = {}
+    for b in batches:
+        buf.extend(b)
+        nxt = b["next"]
+        r = _nstep_reference(nxt["defenders", "reward"][..., 0], nxt["defenders", "done"][..., 0],
+                             nxt["defenders", "terminated"][..., 0], nxt["done"][..., 0],
+                             n, gamma)
+        E, T = b.shape
+        for e in range(E):
+            for t in range(T):
+                k = int(r["steps"][e, t])
+                ref[b[e, t][ACTION].numpy().tobytes()] = (
+                    b[e, t][OBS], b[e, t + k - 1]["next", *OBS], r["reward"][e, t], k,
+                    b[e, t]["next", *OBS], b[e, t]["next", "defenders", "reward"])
+    sample = buf.sample(256)
+    ks = set()
+    for i in range(sample.shape[0]):
+        obs, nxt, rew, k, one_obs, one_rew = ref[sample[i][ACTION].numpy().tobytes()]
+        assert torch.equal(sample[i][OBS], obs)
+        assert torch.equal(sample[i]["next", *OBS], nxt)
+        assert torch.allclose(sample[i]["next", "defenders", "reward"][:, 0], rew, atol=1e-6)
+        assert (sample[i][STEPS_KEY] == k).all() and sample[i][TEAM_STEPS_KEY].item() == k
+        assert torch.equal(sample[i][ONE_STEP, *OBS], one_obs)
+        assert torch.equal(sample[i][ONE_STEP, "defenders", "reward"], one_rew)
+        ks.add(k)
+    assert ks == {1, 2, 3}  # full windows and windows cut by game and batch ends

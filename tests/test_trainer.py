@@ -255,6 +255,48 @@ def test_done_agent_mask_keeps_done_rows_out_of_both_losses(algo):
     assert u1 > 10 * u0
 
 
+@pytest.mark.parametrize("algo,extra", [
+    ("itd3", []), ("iddpg", []),
+    ("hatd3", ["algo.loss=td3_team", "algo.critic_input=global"]),  # one team critic
+])
+def test_an_n_step_target_discounts_the_bootstrap_by_gamma_to_the_k(algo, extra):
+    """With trainer.n_step=3 the critic's target is the stored k-step reward plus
+    gamma ** k (not gamma) times the bootstrap, per agent and for a team critic."""
+    from emfac.learners.team_critic import add_team_targets
+    from emfac.replay import STEPS_KEY, TEAM_STEPS_KEY
+
+    tr = _trainer(algo, 3, ["trainer.n_step=3", "env.kwargs.max_steps=60", *extra])
+    _fill(tr, steps=40)
+    batch = tr.buffer.sample(256)
+    est = tr.learner.loss.module.value_estimator
+    if "algo.loss=td3_team" in extra:
+        batch, steps = add_team_targets(batch), batch.get(TEAM_STEPS_KEY)
+    else:
+        steps = batch.get(STEPS_KEY)
+    keys = est.tensor_keys
+    reward = batch.get(("next", keys.reward))
+    terminated = batch.get(("next", keys.terminated)).float()
+    target = est.value_estimate(batch, next_value=torch.full_like(reward, 2.0))
+    gamma = tr.cfg.trainer.gamma
+    assert set(steps.unique().tolist()) >= {1.0, 3.0}
+    assert torch.allclose(target, reward + 2.0 * gamma ** steps * (1 - terminated), atol=1e-5)
+    tr.update()  # a whole update runs on the n-step sample
+
+
+def test_emfac_with_n_step_returns_trains_its_representation_on_one_step():
+    from emfac.replay import ONE_STEP
+
+    tr = _trainer("emfac", 3, ["trainer.n_step=3", "env.kwargs.max_steps=60"])
+    assert tr.buffer.keep_one_step
+    rep = tr.learner.representation
+    assert rep.keys["next_obs"][0] == ONE_STEP and rep.keys["reward"][0] == ONE_STEP
+    _fill(tr, steps=40)
+    out = tr.update()
+    assert {"loss_state_decoder", "loss_reward_decoder"} <= set(out)
+    plain = _trainer("itd3", 3, ["trainer.n_step=3"])
+    assert not plain.buffer.keep_one_step  # only a learner that reads one step keeps it
+
+
 def test_acting_flag_is_the_defender_live_at_the_step_start():
     from emfac.replay import ACTING_KEY, ObsOnceReplay
 

@@ -33,6 +33,9 @@ LEVERS = {
     "turn_rate_mask": ("env.kwargs.obs_turn_rate=true", "algo.mask_done_agents=true"),
     "batch_512": ("trainer.batch_size=512",),
     "updates_x2": ("trainer.updates_per_batch=128",),
+    # 3-step returns (the window stops at each defender's own done): the capture bonus reaches
+    # the critic's target three decisions sooner
+    "nstep_3": ("trainer.n_step=3",),
     # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
     # than d_safe per step): the success and collision rates stay the measures
     "collision_x10": ("env.kwargs.reward_collision=-0.3",),

@@ -8,8 +8,9 @@ optimisers and its update rule, and the trainer only calls
   optimisers' states and its update count as extra state);
 * ``attach_replay(replay)`` once the replay exists (a learner may ask it to store a feature
   per frame), ``labeler`` (run on every collected step before the actor acts, or ``None``),
-  ``replay_keys`` (the root keys the labeler writes) and ``metric_keys`` (extra columns of
-  ``metrics.csv``).
+  ``replay_keys`` (the root keys the labeler writes), ``needs_one_step`` (an n-step replay
+  also keeps the one-step reward and next observation, ``emfac.replay.ONE_STEP``) and
+  ``metric_keys`` (extra columns of ``metrics.csv``).
 
 :class:`OffPolicyLearner` is the update of DDPG and TD3 (Lillicrap et al., 2016; Fujimoto et
 al., 2018) with the critic input and loss the recipe names: one critic step per update, the
@@ -73,6 +74,7 @@ class Learner(nn.Module):
 
     replay_keys: tuple = ()
     metric_keys: tuple = ()
+    needs_one_step: bool = False
 
     def __init__(self, info: dict, cfg):
         super().__init__()

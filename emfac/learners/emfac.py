@@ -29,7 +29,10 @@ from emfac.modules.attention import WEIGHTS
 from emfac.modules.emfac_critic_inputs import EMFACComponents, EMFACCriticInput
 from emfac.modules.high_level_action import OBS
 from emfac.registry import CRITIC_INPUTS
+from emfac.replay import ONE_STEP
 
+# where an n-step replay keeps what the representation reads of the next step
+ONE_STEP_KEYS = {"next_obs_key": (ONE_STEP, *OBS), "reward_key": (ONE_STEP, "defenders", "reward")}
 # algo.aux_losses entry -> trains the encoder half (E_a, D_s)
 REPRESENTATIONS = {"emfac_representation": True, "attention_representation": False}
 
@@ -47,6 +50,8 @@ class EMFACLearner(OffPolicyLearner):
         aux = list(cfg.algo.aux_losses)
         self.representation = self.make_representation(aux[0]) if aux else None
         self.metric_keys = RepresentationLoss.metric_keys if aux else ()
+        # the representation models one step of the game, whatever the critic's n-step target
+        self.needs_one_step = self.representation is not None and int(cfg.trainer.n_step) > 1
 
     def check_aux_losses(self, cfg) -> None:
         aux = list(cfg.algo.aux_losses)
@@ -62,7 +67,8 @@ class EMFACLearner(OffPolicyLearner):
             comps, lr=float(o["lr"]), freeze_after=o["freeze_after"], every=int(o["every"]),
             train_encoder=encoder, train_attention=comps.uses_attention or not encoder,
             huber_delta=float(o["huber_delta"]),
-            on_freeze=self.store_frozen_attention if encoder else None)
+            on_freeze=self.store_frozen_attention if encoder else None,
+            **(ONE_STEP_KEYS if int(self.cfg.trainer.n_step) > 1 else {}))
 
     def store_frozen_attention(self) -> None:
         comps = self.components

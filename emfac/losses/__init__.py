@@ -16,7 +16,7 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 
 from emfac.losses.td3 import TwinCriticTD3Loss
 from emfac.modules.critics import STATE_ACTION_VALUE
-from emfac.replay import ACTING_KEY
+from emfac.replay import ACTING_KEY, STEPS_KEY, TEAM_STEPS_KEY
 
 GROUP_KEYS = {
     "action": ("defenders", "action"),
@@ -87,10 +87,14 @@ def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg,
 
     ``algo.mask_done_agents``: the agent-rows of defenders that were done when they acted
     enter neither loss (TorchRL's ``loss_mask_key`` on the replay's ``ACTING_KEY``; HARL masks
-    them too). A team loss (``per_agent=False``) has one row per transition and no mask."""
+    them too). A team loss (``per_agent=False``) has one row per transition and no mask.
+    With ``trainer.n_step`` > 1 the replay's rewards are n-step sums and the estimator
+    discounts the bootstrap by ``gamma ** k`` (``emfac.replay.STEPS_KEY``)."""
     loss.set_keys(**keys)
     loss.loss_mask_key = ACTING_KEY if (per_agent and cfg.algo.mask_done_agents) else None
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.trainer.gamma)
+    # an n-step replay's bootstrap lies k steps ahead: TD(0) discounts it by gamma ** k
+    loss.value_estimator.set_keys(steps_to_next_obs=STEPS_KEY if per_agent else TEAM_STEPS_KEY)
     coef = float(cfg.algo.action_penalty)
 
     def actor_step_loss(td):
