@@ -73,8 +73,10 @@ def n_step_transitions(batch: TensorDict, n_step: int, gamma: float) -> dict:
     ...                          ("defenders", "terminated"): d,
     ...                          "done": torch.zeros(1, 3, 1, dtype=torch.bool)}}, [1, 3])
     >>> out = n_step_transitions(b, 3, 0.5)  # the agent is done at the second step
-    >>> out["reward"].flatten().tolist(), out["steps"].flatten().tolist()
-    ([2.0, 2.0, 4.0], [2, 1, 1])
+    >>> out["reward"].flatten().tolist()  # 1 + 0.5 * 2: its sum stops at its done step
+    [2.0, 2.0, 4.0]
+    >>> out["steps"].flatten().tolist()  # the game's windows, cut by the batch's end
+    [3, 2, 1]
     """
     nxt = batch.get("next")
     reward = nxt.get(("defenders", "reward"))

@@ -100,13 +100,33 @@ class Trainer:
             n_step=cfg.trainer.n_step, gamma=cfg.trainer.gamma,
             keep_one_step=self.learner.needs_one_step, device=self.device)
         self.learner.attach_replay(self.buffer)
-        sigma = float(cfg.algo.exploration_noise)
-        self.noise = AdditiveGaussianModule(
-            spec=info["action_spec"], sigma_init=sigma, sigma_end=sigma,
-            annealing_num_steps=1, action_key=("defenders", "action"),
-        )
+        self.noise = self._exploration_noise(info)
         labeler = [self.learner.labeler] if self.learner.labeler is not None else []
         self.explore = TensorDictSequential(*labeler, self.actor, self.noise)
+
+    def _exploration_noise(self, info):
+        """TorchRL's Gaussian noise at ``algo.exploration_noise``, or with one scale per
+        control variant of the perimeter game (``algo.exploration_noise_by_control``)."""
+        cfg, action = self.cfg, ("defenders", "action")
+        sigma = float(cfg.algo.exploration_noise)
+        by_control = cfg.algo.exploration_noise_by_control
+        if not by_control:
+            return AdditiveGaussianModule(spec=info["action_spec"], sigma_init=sigma,
+                                          sigma_end=sigma, annealing_num_steps=1,
+                                          action_key=action)
+        from emfac.modules.exploration import PerTypeGaussianNoise, sigma_by_control
+
+        if cfg.env.name != "perimeter_defense":
+            raise RecipeError(f"recipe {cfg.recipe!r}: algo.exploration_noise_by_control "
+                              f"needs the perimeter game's dynamics types, not env.name="
+                              f"{cfg.env.name}")
+        try:
+            table = sigma_by_control(dict(by_control), sigma)
+        except ValueError as e:
+            raise RecipeError(f"recipe {cfg.recipe!r}: algo.exploration_noise_by_control: "
+                              f"{e}") from None
+        return PerTypeGaussianNoise(info["action_spec"], table, action,
+                                    ("defenders", "dynamics_type"))
 
     # -- one gradient update ------------------------------------------------------------------
     def update(self, td=None) -> dict:

@@ -41,6 +41,8 @@ algo:
   init: default        # default (nn.Linear) | orthogonal (HARL: hidden gain sqrt 2, zero bias)
   actor_out_gain: 0.01 # the actor's output-layer gain under init=orthogonal (HARL)
   exploration_noise: 0.05  # paper: 0.1 (18 degrees of heading error for the velocity types)
+  exploration_noise_by_control: null  # {missile_agile: 0.1, ...}: the scale per control
+                                      # variant; the variants left out keep exploration_noise
   policy_noise: 0.1        # paper: 0.2
   noise_clip: 0.25         # paper: 0.5 (HARL's default)
   num_qvalue_nets: 2

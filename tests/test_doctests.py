@@ -10,7 +10,8 @@ MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "perimeter_defe
            "emfac.experiments.store_reading", "emfac.modules.critic_inputs",
            "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval",
            "emfac.trainer", "emfac.learners.base", "emfac.learners.hatd3", "emfac.learners.emfac",
-           "emfac.learners.dagger", "emfac.losses.td3"]
+           "emfac.learners.dagger", "emfac.losses.td3", "emfac.replay",
+           "emfac.modules.exploration"]
 
 
 @pytest.mark.parametrize("name", MODULES)

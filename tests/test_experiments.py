@@ -400,6 +400,7 @@ def test_a_result_keyed_with_a_key_that_no_longer_counts_is_the_jobs(tmp_path):
 def test_every_lever_composes_and_sets_what_it_says():
     """Each entry of levers.LEVERS is a valid change of a recipe: it composes, passes the
     recipe's validation and the game's, and leaves each key at the value it names."""
+    import yaml
     from omegaconf import OmegaConf
     from perimeter_defense import GameConfig
 
@@ -412,4 +413,6 @@ def test_every_lever_composes_and_sets_what_it_says():
         GameConfig(**OmegaConf.to_container(cfg.env.kwargs, resolve=True)).validate(5, 5)
         for o in overrides:
             key, value = o.split("=", 1)
-            assert str(OmegaConf.select(cfg, key)).lower() == value.lower(), (name, key)
+            got = OmegaConf.select(cfg, key)
+            got = OmegaConf.to_container(got) if OmegaConf.is_config(got) else got
+            assert got == yaml.safe_load(value), (name, key)

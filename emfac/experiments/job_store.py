@@ -64,7 +64,7 @@ def _training_config(recipe: str, overrides: tuple) -> dict:
 # sets it to anything else is another job. A key's entry stays when its default changes later.
 ADDED_KEYS: dict[str, object] = {
     "env.kwargs.reward_proximity": 0.0, "env.kwargs.proximity_margin": 2.0,
-    "trainer.n_step": 1,
+    "trainer.n_step": 1, "algo.exploration_noise_by_control": None,
 }
 
 

@@ -36,6 +36,10 @@ LEVERS = {
     # 3-step returns (the window stops at each defender's own done): the capture bonus reaches
     # the critic's target three decisions sooner
     "nstep_3": ("trainer.n_step=3",),
+    # the paper's exploration (0.1) for the missiles, which integrate the turn command; the
+    # rotorcraft keep the default's 0.05 (0.1 is 18 degrees of a velocity type's heading)
+    "explore_missile_0.1": (
+        "algo.exploration_noise_by_control={missile_agile: 0.1, missile_sluggish: 0.1}",),
     # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
     # than d_safe per step): the success and collision rates stay the measures
     "collision_x10": ("env.kwargs.reward_collision=-0.3",),
