@@ -32,7 +32,7 @@ def test_the_docs_tables_are_regenerated_from_the_store_byte_for_byte():
             f"jobs=results/jobs`")
     assert "results.md" in filled and "README.md" in filled
     results = (ROOT / "docs" / "results.md").read_text()
-    for name in ("defaults", "levers", "ablation", "store"):
+    for name in ("defaults", "levers", "ablation", "sensitivity", "store"):
         assert f"<!-- report:{name} -->" in results
 
 
@@ -75,6 +75,21 @@ def test_a_setting_is_named_by_what_it_changes_not_by_how_it_is_spelt():
     assert _setting("trainer.gamma=0.95")[1] == "trainer.gamma=0.95"
     assert _setting("algo.planner_memory=false", "env.kwargs.obs_turn_rate=false",
                     recipe="planner_obs_5v5")[1] == "paper_obs+memoryless"
+
+
+def test_a_sensitivity_point_is_read_from_what_the_setting_changes():
+    from emfac.experiments.store_report import _sweep_point
+
+    dim, rate = "algo.emfac.high_action_dim", "algo.emfac.attention_rate"
+    defaults = {dim: 4, rate: 0.3}
+    spelt = _setting(f"{dim}=2", f"{rate}=0.3", recipe="emfac_20v20")[1]
+    assert _sweep_point(spelt, defaults) == (2.0, 0.3)  # k at the recipe's is left out
+    assert _setting(f"{dim}=4", f"{rate}=0.3", recipe="emfac_20v20")[1] == "default"
+    assert _sweep_point("default", defaults) == (4.0, 0.3)
+    assert _sweep_point(f"{rate}=0.0", defaults) == (4.0, 0.0)
+    assert _sweep_point(f"{dim}=8+{rate}=1.0", defaults) == (8.0, 1.0)
+    assert _sweep_point("mask_done", defaults) is None  # a lever is not a point
+    assert _sweep_point(f"{rate}=0.0+algo.mask_done_agents=true", defaults) is None
 
 
 def test_the_statistics_are_the_interquartile_mean_and_the_probability_of_improvement():

@@ -329,6 +329,11 @@ def _settings_summary(results, jobs, settings, xlabel, out, fname):
     return final
 
 
+# the paper's sensitivity sweep holds k at 0.3 while the dimension varies, and the dimension
+# at 4 while k varies
+SWEEP_RATE, SWEEP_DIM = 0.3, 4
+
+
 @experiment("sensitivity", {"dims": None, "rates": None, "seeds": None, "scale": None})
 def sensitivity(cfg, out: Path) -> None:
     """EMFAC's sensitivity to the high-level action dimension (k = 0.3) and to k (dim 4).
@@ -337,9 +342,9 @@ def sensitivity(cfg, out: Path) -> None:
     ``seeds`` trains or draws a part of it."""
     dims = list(cfg.dims or BUDGETS[cfg.budget]["dims"])
     ks = list(cfg.rates or BUDGETS[cfg.budget]["rates"])
-    dim_sweep = [(d, (f"algo.emfac.high_action_dim={d}", "algo.emfac.attention_rate=0.3"))
-                 for d in dims]
-    k_sweep = [(k, ("algo.emfac.high_action_dim=4", f"algo.emfac.attention_rate={k}"))
+    dim_sweep = [(d, (f"algo.emfac.high_action_dim={d}",
+                      f"algo.emfac.attention_rate={SWEEP_RATE}")) for d in dims]
+    k_sweep = [(k, (f"algo.emfac.high_action_dim={SWEEP_DIM}", f"algo.emfac.attention_rate={k}"))
                for k in ks]
     dim_jobs, k_jobs = _settings_jobs(cfg, dim_sweep), _settings_jobs(cfg, k_sweep)
     # one run of the whole sweep, so a run added by hand is matched against both halves

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .learning import ABLATION_ALGOS, BUDGETS, PAPER_ALGOS
+from .learning import ABLATION_ALGOS, BUDGETS, PAPER_ALGOS, SWEEP_DIM, SWEEP_RATE
 from .levers import OBSERVATIONS
 from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
@@ -153,7 +153,8 @@ def levers_block(groups, stats, budget) -> str:
     lines = []
     for (scale, algo, setting), rs in sorted(
             groups.items(), key=lambda g: (g[0][0], _order(g[0][1]), g[0][2])):
-        if setting == "default" or algo in SCRIPTED:
+        if setting == "default" or algo in SCRIPTED or (
+                algo == "emfac" and setting.startswith(SWEEP_KEYS)):  # the sweep's own block
             continue
         base = groups.get((scale, algo, "default"), [])
         v, b = _succ(rs), _succ(base)
@@ -217,6 +218,74 @@ def ablation_block(groups, stats, budget, scale=20) -> str:
     return (_table(["variant", "paper (mean ± std over its seeds)", "runs",
                     "success IQM [95% CI]", "success mean ± std"], lines)
             + "\n" + _table(["the paper's ordering", "P(holds) [95% CI]", "here"], orders))
+
+
+SWEEP_KEYS = ("algo.emfac.high_action_dim", "algo.emfac.attention_rate")
+
+
+def _sweep_point(setting: str, defaults: dict) -> tuple | None:
+    """``(dim, k)`` of a setting that changes only EMFAC's high-level dimension and attention
+    rate (``default``: the recipe's own); None for any other setting."""
+    point = dict(defaults)
+    if setting != "default":
+        import yaml
+
+        for part in setting.split("+"):
+            key, eq, value = part.partition("=")
+            if not eq or key not in SWEEP_KEYS:
+                return None
+            point[key] = yaml.safe_load(value)
+    return tuple(float(point[k]) for k in SWEEP_KEYS)
+
+
+def _sweep_groups(groups, scale: int) -> dict:
+    """``{(dim, k): runs}`` of EMFAC at ``scale`` over the settings of the sweep."""
+    from .job_store import training_config
+
+    base = training_config(f"emfac_{scale}v{scale}", ())
+    defaults = {k: base[k] for k in SWEEP_KEYS}
+    out = defaultdict(list)
+    for (s, algo, setting), rs in groups.items():
+        point = _sweep_point(setting, defaults) if (s, algo) == (scale, "emfac") else None
+        if point is not None:
+            out[point] += rs
+    return out
+
+
+def sensitivity_block(groups, stats, budget, scale=20) -> str:
+    """The paper's sensitivity sweep at ``scale``: the high-level dimension at k =
+    ``SWEEP_RATE`` and the attention rate k at dimension ``SWEEP_DIM`` (``BUDGETS[budget]``'s
+    dims and rates), each point against the recipe's own setting."""
+    b = BUDGETS[budget]
+    at = _sweep_groups(groups, scale)
+    from .job_store import training_config
+
+    base = training_config(f"emfac_{scale}v{scale}", ())
+    own = tuple(float(base[k]) for k in SWEEP_KEYS)
+    parts = []
+    for title, points in (
+            (f"high-level dimension (k = {SWEEP_RATE:g})",
+             [(float(d), float(SWEEP_RATE)) for d in b["dims"]]),
+            (f"attention rate k (dimension {SWEEP_DIM})",
+             [(float(SWEEP_DIM), float(k)) for k in b["rates"]])):
+        lines = []
+        for point in points:
+            rs = sorted(at.get(point, []), key=lambda r: r["seed"])
+            v, ref = _succ(rs), _succ(sorted(at.get(own, []), key=lambda r: r["seed"]))
+            shown = f"{point[0]:g}" if title.startswith("high") else f"{point[1]:g}"
+            # the recipe's own point is the defaults table's row: the same bootstrap
+            name = f"{budget}/{scale}/emfac" + ("" if point == own
+                                                 else f"/sweep/{point[0]:g}/{point[1]:g}")
+            p = None if point == own else stats.improvement(f"{name}>own", v, ref)
+            lines.append([shown + (" (the recipe's)" if point == own else ""), len(rs),
+                          _iqm_cell(stats, name, v) if v else "not trained",
+                          _mean_std(v) if v else "-",
+                          f"{np.mean([r['collision_rate'] for r in rs]):.4f}" if rs else "-",
+                          "-" if point == own else _p_cell(p),
+                          "-" if point == own else (verdict(p) if v else "-")])
+        parts.append(_table([title, "runs", "success IQM [95% CI]", "success mean ± std",
+                             "collisions", "P(> the recipe's) [95% CI]", "against it"], lines))
+    return "\n".join(parts)
 
 
 def headline_block(groups, stats, budget, scale=5) -> str:
@@ -306,6 +375,7 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
         "levers": levers_block(groups, stats, budget),
         "observation": observation_block(groups),
         "ablation": ablation_block(groups, stats, budget),
+        "sensitivity": sensitivity_block(groups, stats, budget),
     }
     return blocks, rows, groups
 
