@@ -153,8 +153,8 @@ def levers_block(groups, stats, budget) -> str:
     lines = []
     for (scale, algo, setting), rs in sorted(
             groups.items(), key=lambda g: (g[0][0], _order(g[0][1]), g[0][2])):
-        if setting == "default" or algo in SCRIPTED or (
-                algo == "emfac" and setting.startswith(SWEEP_KEYS)):  # the sweep's own block
+        if setting == "default" or algo in SCRIPTED or (  # the sweep has its own block
+                (scale, algo) == (SWEEP_SCALE, "emfac") and _sweep_overrides(setting)):
             continue
         base = groups.get((scale, algo, "default"), [])
         v, b = _succ(rs), _succ(base)
@@ -221,47 +221,51 @@ def ablation_block(groups, stats, budget, scale=20) -> str:
 
 
 SWEEP_KEYS = ("algo.emfac.high_action_dim", "algo.emfac.attention_rate")
+SWEEP_SCALE = 20  # the paper's sensitivity figure is at 20 per side
+
+
+def _sweep_overrides(setting: str) -> dict | None:
+    """``{key: value}`` of a setting that changes only EMFAC's high-level dimension and
+    attention rate (``{}`` for ``default``); None for any other setting."""
+    if setting == "default":
+        return {}
+    import yaml
+
+    out = {}
+    for part in setting.split("+"):
+        key, eq, value = part.partition("=")
+        if not eq or key not in SWEEP_KEYS:
+            return None
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def _sweep_point(setting: str, defaults: dict) -> tuple | None:
-    """``(dim, k)`` of a setting that changes only EMFAC's high-level dimension and attention
-    rate (``default``: the recipe's own); None for any other setting."""
-    point = dict(defaults)
-    if setting != "default":
-        import yaml
-
-        for part in setting.split("+"):
-            key, eq, value = part.partition("=")
-            if not eq or key not in SWEEP_KEYS:
-                return None
-            point[key] = yaml.safe_load(value)
+    """``(dim, k)`` of a sweep setting, the keys it leaves out at ``defaults``; None for any
+    other setting."""
+    changed = _sweep_overrides(setting)
+    if changed is None:
+        return None
+    point = {**defaults, **changed}
     return tuple(float(point[k]) for k in SWEEP_KEYS)
 
 
-def _sweep_groups(groups, scale: int) -> dict:
-    """``{(dim, k): runs}`` of EMFAC at ``scale`` over the settings of the sweep."""
+def sensitivity_block(groups, stats, budget, scale=SWEEP_SCALE) -> str:
+    """The paper's sensitivity sweep at ``scale``: the high-level dimension at k =
+    ``SWEEP_RATE`` and the attention rate k at dimension ``SWEEP_DIM`` (``BUDGETS[budget]``'s
+    dims and rates), each point against the recipe's own setting."""
     from .job_store import training_config
 
     base = training_config(f"emfac_{scale}v{scale}", ())
     defaults = {k: base[k] for k in SWEEP_KEYS}
-    out = defaultdict(list)
+    own = _sweep_point("default", defaults)
+    at = defaultdict(list)  # (dim, k) -> EMFAC's runs at that point
     for (s, algo, setting), rs in groups.items():
         point = _sweep_point(setting, defaults) if (s, algo) == (scale, "emfac") else None
         if point is not None:
-            out[point] += rs
-    return out
-
-
-def sensitivity_block(groups, stats, budget, scale=20) -> str:
-    """The paper's sensitivity sweep at ``scale``: the high-level dimension at k =
-    ``SWEEP_RATE`` and the attention rate k at dimension ``SWEEP_DIM`` (``BUDGETS[budget]``'s
-    dims and rates), each point against the recipe's own setting."""
+            at[point] += rs
+    ref = _succ(sorted(at[own], key=lambda r: r["seed"]))
     b = BUDGETS[budget]
-    at = _sweep_groups(groups, scale)
-    from .job_store import training_config
-
-    base = training_config(f"emfac_{scale}v{scale}", ())
-    own = tuple(float(base[k]) for k in SWEEP_KEYS)
     parts = []
     for title, points in (
             (f"high-level dimension (k = {SWEEP_RATE:g})",
@@ -271,7 +275,7 @@ def sensitivity_block(groups, stats, budget, scale=20) -> str:
         lines = []
         for point in points:
             rs = sorted(at.get(point, []), key=lambda r: r["seed"])
-            v, ref = _succ(rs), _succ(sorted(at.get(own, []), key=lambda r: r["seed"]))
+            v = _succ(rs)
             shown = f"{point[0]:g}" if title.startswith("high") else f"{point[1]:g}"
             # the recipe's own point is the defaults table's row: the same bootstrap
             name = f"{budget}/{scale}/emfac" + ("" if point == own
@@ -281,8 +285,7 @@ def sensitivity_block(groups, stats, budget, scale=20) -> str:
                           _iqm_cell(stats, name, v) if v else "not trained",
                           _mean_std(v) if v else "-",
                           f"{np.mean([r['collision_rate'] for r in rs]):.4f}" if rs else "-",
-                          "-" if point == own else _p_cell(p),
-                          "-" if point == own else (verdict(p) if v else "-")])
+                          _p_cell(p), verdict(p)])
         parts.append(_table([title, "runs", "success IQM [95% CI]", "success mean ± std",
                              "collisions", "P(> the recipe's) [95% CI]", "against it"], lines))
     return "\n".join(parts)
