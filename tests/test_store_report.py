@@ -72,6 +72,9 @@ def test_a_setting_is_named_by_what_it_changes_not_by_how_it_is_spelt():
     assert _setting("env.kwargs.obs_turn_rate=false", "algo.mask_done_agents=true")[1] \
         == "paper_obs+mask_done"
     assert _setting("trainer.total_frames=786432")[1] == "length_x2"
+    assert _setting("trainer.updates_per_batch=128", "trainer.total_frames=196608")[1] \
+        == "updates_x2+length_x0.5"
+    assert _setting("trainer.total_frames=500000")[1] == "trainer.total_frames=500000"
     assert _setting("trainer.gamma=0.95")[1] == "trainer.gamma=0.95"
     assert _setting("algo.planner_memory=false", "env.kwargs.obs_turn_rate=false",
                     recipe="planner_obs_5v5")[1] == "paper_obs+memoryless"

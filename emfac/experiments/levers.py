@@ -55,7 +55,9 @@ LEVERS = {
     # attackers' velocities among it); the actor reads what it read
     "asymmetric_critic": ("algo.critic_input=local_state",),
 }
-_LENGTHS = {"length_x2": 2, "length_x4": 4}  # the budget's frames times this
+# the budget's frames times this; length_x0.5 with updates_x2 gives twice the updates per
+# frame at the default's number of updates
+LENGTHS = {"length_x0.5": 0.5, "length_x2": 2, "length_x4": 4}
 _CONTROL_COLS = [f"success_{c}_mean" for c in
                  ("missile_agile", "missile_sluggish", "acceleration", "velocity")]
 
@@ -64,10 +66,10 @@ def _lever_overrides(name: str, budget: str) -> tuple[str, ...]:
     """The overrides of a lever, or of levers joined by ``+`` (``turn_rate+length_x4``)."""
     if "+" in name:
         return tuple(o for part in name.split("+") for o in _lever_overrides(part, budget))
-    if name in _LENGTHS:
-        return (f"trainer.total_frames={_LENGTHS[name] * BUDGETS[budget]['frames']}",)
+    if name in LENGTHS:
+        return (f"trainer.total_frames={int(LENGTHS[name] * BUDGETS[budget]['frames'])}",)
     if name not in LEVERS:
-        raise ExperimentError(f"unknown lever {name!r}; known: {sorted([*LEVERS, *_LENGTHS])}")
+        raise ExperimentError(f"unknown lever {name!r}; known: {sorted([*LEVERS, *LENGTHS])}")
     return LEVERS[name]
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .job_store import stored_difference, training_config
 from .learning import BUDGETS, budget_overrides
-from .levers import LEVERS
+from .levers import LENGTHS, LEVERS
 from .registry import ExperimentError
 
 CONTROLS = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
@@ -104,7 +104,7 @@ def setting_of(result: dict) -> tuple[str | None, str]:
         return base.get(key, object()) != value
 
     extra = [o for o in extra if changes(o)]
-    order = [*LEVERS, *NAMED]
+    order = [*LEVERS, *NAMED, *LENGTHS]
     groups = {name: [o for o in group if changes(o)]
               for name, group in {**LEVERS, **NAMED}.items()}
     names = []
@@ -116,8 +116,9 @@ def setting_of(result: dict) -> tuple[str | None, str]:
             extra = [o for o in extra if o not in group]
     for o in list(extra):
         key, v = _value(o)
-        if key == "trainer.total_frames" and isinstance(v, int) and v % frames == 0:
-            names.append(f"length_x{v // frames}")
+        length = f"length_x{v / frames:g}" if key == "trainer.total_frames" else None
+        if length in LENGTHS:
+            names.append(length)
             extra.remove(o)
     names.sort(key=lambda n: order.index(n) if n in order else len(order))
     return budget, "+".join([*names, *extra])
