@@ -40,6 +40,9 @@ LEVERS = {
     # rotorcraft keep the default's 0.05 (0.1 is 18 degrees of a velocity type's heading)
     "explore_missile_0.1": (
         "algo.exploration_noise_by_control={missile_agile: 0.1, missile_sluggish: 0.1}",),
+    # HER's action_l2 (the centralised critics' default, 0.1): keeps a deterministic actor off
+    # tanh's saturation, where the critic's gradient no longer reaches it
+    "action_penalty": ("algo.action_penalty=0.1",),
     # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
     # than d_safe per step): the success and collision rates stay the measures
     "collision_x10": ("env.kwargs.reward_collision=-0.3",),
