@@ -116,7 +116,8 @@ def setting_of(result: dict) -> tuple[str | None, str]:
             extra = [o for o in extra if o not in group]
     for o in list(extra):
         key, v = _value(o)
-        length = f"length_x{v / frames:g}" if key == "trainer.total_frames" else None
+        length = (f"length_x{v / frames:g}" if key == "trainer.total_frames"
+                  and isinstance(v, (int, float)) else None)
         if length in LENGTHS:
             names.append(length)
             extra.remove(o)
