@@ -65,12 +65,17 @@ _CONTROL_COLS = [f"success_{c}_mean" for c in
                  ("missile_agile", "missile_sluggish", "acceleration", "velocity")]
 
 
+def length_frames(name: str, budget: str) -> int:
+    """The total frames of the length lever ``name`` (a ``LENGTHS`` key) at ``budget``."""
+    return int(LENGTHS[name] * BUDGETS[budget]["frames"])
+
+
 def _lever_overrides(name: str, budget: str) -> tuple[str, ...]:
     """The overrides of a lever, or of levers joined by ``+`` (``turn_rate+length_x4``)."""
     if "+" in name:
         return tuple(o for part in name.split("+") for o in _lever_overrides(part, budget))
     if name in LENGTHS:
-        return (f"trainer.total_frames={int(LENGTHS[name] * BUDGETS[budget]['frames'])}",)
+        return (f"trainer.total_frames={length_frames(name, budget)}",)
     if name not in LEVERS:
         raise ExperimentError(f"unknown lever {name!r}; known: {sorted([*LEVERS, *LENGTHS])}")
     return LEVERS[name]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .job_store import stored_difference, training_config
 from .learning import BUDGETS, budget_overrides
-from .levers import LENGTHS, LEVERS
+from .levers import LENGTHS, LEVERS, length_frames
 from .registry import ExperimentError
 
 CONTROLS = ("missile_agile", "missile_sluggish", "acceleration", "velocity")
@@ -88,12 +88,11 @@ def _value(override: str):
 def setting_of(result: dict) -> tuple[str | None, str]:
     """``(budget, setting)`` of a stored result: ``default`` when its configuration is its
     recipe's at that budget, else the names of the override groups it adds (``LEVERS``,
-    ``NAMED``, the budget's length multiples), joined by ``+``, with any other override
+    ``NAMED``, ``LENGTHS``), joined by ``+``, with any other override
     spelt out."""
     budget, extra = _budget(tuple(result.get("overrides") or ()))
     if budget is None:
         return None, " ".join(extra)
-    frames = BUDGETS[budget]["frames"]
     base = training_config(result["recipe"], (*budget_overrides(budget),
                                               f"seed={result['seed']}"))
     if not stored_difference(base, result["config"]):
@@ -114,12 +113,11 @@ def setting_of(result: dict) -> tuple[str | None, str]:
         if group and all(o in extra for o in group):
             names.append(name)
             extra = [o for o in extra if o not in group]
+    lengths = {length_frames(name, budget): name for name in LENGTHS}  # frames -> lever
     for o in list(extra):
         key, v = _value(o)
-        length = (f"length_x{v / frames:g}" if key == "trainer.total_frames"
-                  and isinstance(v, (int, float)) else None)
-        if length in LENGTHS:
-            names.append(length)
+        if key == "trainer.total_frames" and isinstance(v, int) and v in lengths:
+            names.append(lengths[v])
             extra.remove(o)
     names.sort(key=lambda n: order.index(n) if n in order else len(order))
     return budget, "+".join([*names, *extra])
