@@ -114,6 +114,39 @@ def test_the_statistics_are_the_interquartile_mean_and_the_probability_of_improv
     assert stats.improvement("x>y", [0.5], y) is None
 
 
+def test_each_distinct_resample_once_gives_rliables_own_estimates():
+    import warnings
+
+    from rliable import library, metrics
+
+    from emfac.experiments.stats import _per_distinct_resample
+
+    calls = []
+
+    def iqm(s):
+        calls.append(1)
+        return np.array([metrics.aggregate_iqm(s)])
+
+    x = np.array([0.91, 0.62, 0.88, 0.62, 0.75])[:, None]  # a tie, and five runs to trim
+    y = np.array([0.70, 0.93, 0.64])[:, None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for fn, scores in ((iqm, x), (metrics.probability_of_improvement, (x, y))):
+            np.random.seed(7)
+            direct = library.get_interval_estimates(
+                {"g": scores}, fn, reps=300, random_state=np.random.RandomState(7))
+            np.random.seed(7)
+            once = library.get_interval_estimates(
+                {"g": scores}, _per_distinct_resample(fn), reps=300,
+                random_state=np.random.RandomState(7))
+            for a, b in zip(direct, once):
+                assert np.ravel(a["g"]) == pytest.approx(np.ravel(b["g"]), rel=1e-12)
+            if fn is iqm:
+                # 302 evaluations (the point, arch's base, 300 draws), then one per distinct
+                # resample: at most C(9, 5) = 126 multisets of five runs
+                assert 302 < len(calls) <= 302 + 126
+
+
 def test_an_unknown_block_is_an_error_and_a_missing_store_is_said():
     with pytest.raises(ExperimentError, match="unknown report block 'nope'"):
         fill_blocks("<!-- report:nope -->\nx\n<!-- /report:nope -->\n", {"store": ""})

@@ -8,6 +8,25 @@ import zlib
 import numpy as np
 
 
+def _per_distinct_resample(fn):
+    """``fn`` evaluated once per distinct bootstrap resample.
+
+    Both statistics are the same for any order of the runs within a task, so each resample
+    is put in one order (sorted per column) and its value kept. A thousand draws of three runs
+    hold at most ten distinct resamples, so this saves most of the report's time and changes
+    no number: ``fn`` sees the same values, in one order."""
+    seen: dict[bytes, object] = {}
+
+    def call(*arrays):
+        canon = [np.sort(np.asarray(a), axis=0) for a in arrays]
+        key = b"|".join(f"{c.shape}".encode() + c.tobytes() for c in canon)
+        if key not in seen:
+            seen[key] = fn(*canon)
+        return seen[key]
+
+    return call
+
+
 class Stats:
     """rliable's interval estimates with one seeded generator per named group."""
 
@@ -28,7 +47,8 @@ class Stats:
             with warnings.catch_warnings():  # arch: random_state is deprecated (honoured)
                 warnings.simplefilter("ignore")
                 point, ci = self.library.get_interval_estimates(
-                    {name: scores}, fn, reps=self.reps, random_state=np.random.RandomState(seed))
+                    {name: scores}, _per_distinct_resample(fn), reps=self.reps,
+                    random_state=np.random.RandomState(seed))
         finally:
             np.random.set_state(state)
         return float(np.ravel(point[name])[0]), tuple(float(c) for c in np.ravel(ci[name]))
