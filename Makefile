@@ -29,8 +29,9 @@ browser:
 	      || echo "chromium could not be installed: the browser tests will be skipped"; \
 	    else echo "no chromium and no root apt-get: the browser tests will be skipped"; fi; }
 
+# one worker per core; a file's tests stay on one worker (they share fixtures and folders)
 test: venv browser
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 lint: venv
 	$(BIN)/ruff check emfac envs tests benchmarks
