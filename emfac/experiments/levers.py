@@ -43,6 +43,9 @@ LEVERS = {
     # HER's action_l2 (the centralised critics' default, 0.1): keeps a deterministic actor off
     # tanh's saturation, where the critic's gradient no longer reaches it
     "action_penalty": ("algo.action_penalty=0.1",),
+    # a tenth of it, for the centralised critics with reward_x0.1: the penalty against a critic
+    # a tenth as large at the weight it had against the paper's reward
+    "action_penalty_0.01": ("algo.action_penalty=0.01",),
     # the reward's collision term ten times the paper's alpha_4 (-0.03 per neighbour closer
     # than d_safe per step): the success and collision rates stay the measures
     "collision_x10": ("env.kwargs.reward_collision=-0.3",),
