@@ -151,9 +151,12 @@ class Trainer:
             sd.update(learner=self.learner.state_dict(), noise=self.noise.state_dict())
         return sd
 
-    def save_checkpoint(self) -> None:
+    def save_checkpoint(self, stopping: bool = False) -> None:
+        """``stopping``: a signal stops the run, which writes the buffer under
+        ``checkpoint.save_buffer=stop`` too."""
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
-        if self.learn and self.cfg.checkpoint.save_buffer:
+        save_buffer = self.cfg.checkpoint.save_buffer
+        if self.learn and (save_buffer is True or (save_buffer == "stop" and stopping)):
             # written first: last.pt only ever points at a complete buffer file
             atomic_torch_save({"frames": self.frames, "buffer": self.buffer.state_dict()},
                               self.ckpt_dir / "buffer.pt")
@@ -279,8 +282,8 @@ class Trainer:
                 if final:
                     break
                 if self.stop_requested:
-                    if not checkpoint:
-                        self.save_checkpoint()
+                    if not checkpoint or self.cfg.checkpoint.save_buffer == "stop":
+                        self.save_checkpoint(stopping=True)
                     raise Interrupted(self.frames, self.run_dir)
         finally:
             collector.shutdown()

@@ -112,7 +112,7 @@ eval:
 
 checkpoint:
   every_frames: 20000
-  save_buffer: true          # false: on resume the buffer starts empty and refills
+  save_buffer: true          # false: on resume the buffer starts empty and refills; stop: written only when a signal stops the run
 
 logger:
   backend: csv               # csv | wandb (TorchRL loggers)

@@ -70,6 +70,44 @@ def test_an_interrupted_experiment_resumes_its_finished_runs(tmp_path):
     assert json.loads(job.read_text())["run_dir"] == first["run_dir"]
 
 
+def test_a_stopped_job_goes_on_from_its_checkpoint_and_buffer(tmp_path, monkeypatch, capsys):
+    from emfac import trainer as trainer_module
+    from emfac.experiments.learning import job
+    from emfac.experiments.runner import run_job
+    from emfac.signals import Interrupted
+
+    j = job("itd3", 2, 0, "smoke", extra=("trainer.total_frames=320",))
+    runs = tmp_path / "runs"
+    start = trainer_module.start_run
+
+    def start_then_stop(cfg):  # as a signal would: the update loop sees stop_requested
+        t = start(cfg)
+        update = t.update
+
+        def update_then_stop(td):
+            if t.frames >= 128:
+                t.stop_requested = True
+            return update(td)
+
+        t.update = update_then_stop
+        return t
+
+    monkeypatch.setattr(trainer_module, "start_run", start_then_stop)
+    with pytest.raises(Interrupted):
+        run_job(j, str(runs), in_process=True)
+    monkeypatch.undo()
+    ckpt = runs / j.recipe / j.key / "checkpoints"
+    stopped_at = torch.load(ckpt / "last.pt", weights_only=True)["frames"]
+    assert 128 <= stopped_at < 320
+    assert torch.load(ckpt / "buffer.pt", weights_only=True)["frames"] == stopped_at
+    capsys.readouterr()
+    result = run_job(j, str(runs), in_process=True)
+    assert "refills" not in capsys.readouterr().err  # the stopped run's buffer was read back
+    assert result["frames"] == 320 and result["resumed_at_frames"] == [stopped_at]
+    assert [r["frames"] for r in result["curve"]] == [64 * k for k in range(1, 6)]
+    assert not (ckpt / "buffer.pt").exists()  # a finished job's buffer is not kept
+
+
 def test_experiments_sharing_a_job_store_train_a_run_once(tmp_path):
     store = tmp_path / "store"
     common = ["budget=smoke", "workers=1", f"jobs={store}", "algos=[itd3]"]

@@ -9,8 +9,12 @@ processes sized to the machine (one torch thread each); ``launcher=ray`` runs ea
 Ray task (Ray starts itself on this machine, or joins a cluster through ``RAY_ADDRESS``).
 
 Ctrl-C (or SIGTERM) stops the workers; the results stored so far stay, so running the same
-command again trains only what is missing. Job runs write no replay buffer (they are never
-resumed, only rerun); ``clean_store`` (``emfac clean``) removes their folders.
+command again trains only what is missing. A job's run lives in ``<store>/runs/<recipe>/<key>``,
+and a job whose run was stopped before it finished goes on from that run's last checkpoint
+(a long grid trains across several sittings). Its replay buffer is written only when a signal
+stops it (``checkpoint.save_buffer=stop``: 160 MB at 20v20, too much for every checkpoint), so
+a run killed outright refills its buffer on resume; the result lists the frames it resumed at
+(``resumed_at_frames``). ``clean_store`` (``emfac clean``) removes the runs' folders.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import contextvars
 import json
 import os
+import shutil
 import signal
 import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -43,21 +48,35 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     import torch
 
     from emfac.recipes import compose
+    from emfac.run_files import atomic_write, read_checkpoint
     from emfac.signals import stop_on_signals
-    from emfac.trainer import start_run
+    from emfac.trainer import resume_run, start_run
 
     torch.set_num_threads(1)
-    overrides = [*job.overrides, f"run.root={runs_root}", "trainer.progress=false",
-                 "checkpoint.save_buffer=false"]
-    trainer = start_run(compose(job.recipe, overrides))
+    run_dir = Path(runs_root) / job.recipe / job.key
+    ckpt, resumes = run_dir / "checkpoints", run_dir / "resumed_at_frames.json"
+    resume = any((ckpt / n).exists() for n in ("last.pt", "prev.pt"))
+    if resume:  # a stopped run of this job: it goes on from its last checkpoint
+        trainer = resume_run(run_dir)
+        at = json.loads(resumes.read_text()) if resumes.exists() else []
+        atomic_write(resumes, json.dumps([*at, int(read_checkpoint(ckpt)[0]["frames"])]) + "\n")
+    else:
+        shutil.rmtree(run_dir, ignore_errors=True)  # stopped before its first checkpoint
+        trainer = start_run(compose(job.recipe, [
+            *job.overrides, f"run.root={runs_root}", f"run.id={job.key}",
+            "trainer.progress=false", "checkpoint.save_buffer=stop"]))
     prov = provenance()  # the code that trains it: the tree may change while it runs
     if in_process:
         with stop_on_signals(trainer):
-            summary = trainer.train()
+            summary = trainer.train(resume=resume)
     else:
-        summary = trainer.train()
+        summary = trainer.train(resume=resume)
+    (run_dir / "checkpoints" / "buffer.pt").unlink(missing_ok=True)  # finished: never resumed
     config = training_config(job.recipe, job.overrides)  # cfg without where it ran
-    return _result(summary, job, config, prov, Path(runs_root).parent)
+    result = _result(summary, job, config, prov, Path(runs_root).parent)
+    if resumes.exists():
+        result["resumed_at_frames"] = json.loads(resumes.read_text())
+    return result
 
 
 def default_workers() -> int:
