@@ -47,6 +47,11 @@ def reason(e: BaseException) -> str:
 CHECKPOINT_FIELDS = ("frames", "episodes", "updates", "rows", "wall_time", "torch_rng", "actor")
 
 
+def has_checkpoint(ckpt_dir: Path) -> bool:
+    """Whether ``ckpt_dir`` holds ``last.pt`` or ``prev.pt`` (readable or not)."""
+    return any((Path(ckpt_dir) / n).exists() for n in ("last.pt", "prev.pt"))
+
+
 def read_checkpoint(ckpt_dir: Path, doing: str = "resuming from") -> tuple[dict, Path]:
     """``last.pt``, or the previous checkpoint ``prev.pt`` when ``last.pt`` is unusable.
 
@@ -73,7 +78,7 @@ def read_checkpoint(ckpt_dir: Path, doing: str = "resuming from") -> tuple[dict,
             warn(f"{problems[0]}; {doing} the previous checkpoint {path} "
                  f"({int(sd['frames'])} frames)")
         return sd, path
-    if not any((ckpt_dir / n).exists() for n in ("last.pt", "prev.pt")):
+    if not has_checkpoint(ckpt_dir):
         raise CheckpointError(f"{ckpt_dir}: no checkpoint (last.pt or prev.pt)")
     raise CheckpointError("; ".join(problems) + "; no usable checkpoint is left")
 

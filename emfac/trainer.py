@@ -42,6 +42,7 @@ from emfac.replay import ObsOnceReplay
 from emfac.run_files import (
     atomic_torch_save,
     atomic_write,
+    has_checkpoint,
     new_run_dir,
     read_checkpoint,
     reason,
@@ -76,6 +77,7 @@ class Trainer:
         # last.pt is moved to prev.pt on the next save only if it is known to be good
         self._last_is_good = False
         self._loaded = None  # (state, path) read by resume_run, used by load_checkpoint
+        self.resumed_at = None  # the frames of the checkpoint resume_run goes on from
         self.reference = None  # the rule-based defence on the same games (reference_eval)
         self.device = torch.device(cfg.trainer.device)
         self.env = make_env(cfg, int(cfg.env.num_envs), seed=int(cfg.seed))
@@ -276,13 +278,13 @@ class Trainer:
                 if log:
                     self._write_row(window, evaluate_now, bar)
                 if checkpoint:
-                    self.save_checkpoint()
+                    self.save_checkpoint(stopping=self.stop_requested)
                 if bar is not None:
                     bar.advance(self.frames - before, learning)
                 if final:
                     break
                 if self.stop_requested:
-                    if not checkpoint or self.cfg.checkpoint.save_buffer == "stop":
+                    if not checkpoint:
                         self.save_checkpoint(stopping=True)
                     raise Interrupted(self.frames, self.run_dir)
         finally:
@@ -395,7 +397,7 @@ def resume_run(run_dir: Path, overrides=()) -> Trainer:
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir, overrides)
     ckpt_dir = run_dir / "checkpoints"
-    if not any((ckpt_dir / n).exists() for n in ("last.pt", "prev.pt")):
+    if not has_checkpoint(ckpt_dir):
         raise RecipeError(f"{run_dir}: no checkpoints/last.pt to resume from")
     loaded = read_checkpoint(ckpt_dir)
     frames = int(loaded[0]["frames"])
@@ -408,6 +410,7 @@ def resume_run(run_dir: Path, overrides=()) -> Trainer:
               f"nothing to train, evaluating it again", file=sys.stderr)
     trainer = Trainer(cfg, run_dir)
     trainer._loaded = loaded
+    trainer.resumed_at = frames
     if overrides:
         atomic_write(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
     return trainer

@@ -48,18 +48,20 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     import torch
 
     from emfac.recipes import compose
-    from emfac.run_files import atomic_write, read_checkpoint
+    from emfac.run_files import atomic_write, has_checkpoint
     from emfac.signals import stop_on_signals
     from emfac.trainer import resume_run, start_run
 
     torch.set_num_threads(1)
     run_dir = Path(runs_root) / job.recipe / job.key
     ckpt, resumes = run_dir / "checkpoints", run_dir / "resumed_at_frames.json"
-    resume = any((ckpt / n).exists() for n in ("last.pt", "prev.pt"))
+    resume = has_checkpoint(ckpt)
+    resumed_at = []
     if resume:  # a stopped run of this job: it goes on from its last checkpoint
         trainer = resume_run(run_dir)
-        at = json.loads(resumes.read_text()) if resumes.exists() else []
-        atomic_write(resumes, json.dumps([*at, int(read_checkpoint(ckpt)[0]["frames"])]) + "\n")
+        before = json.loads(resumes.read_text()) if resumes.exists() else []
+        resumed_at = [*before, trainer.resumed_at]
+        atomic_write(resumes, json.dumps(resumed_at) + "\n")
     else:
         shutil.rmtree(run_dir, ignore_errors=True)  # stopped before its first checkpoint
         trainer = start_run(compose(job.recipe, [
@@ -71,11 +73,11 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
             summary = trainer.train(resume=resume)
     else:
         summary = trainer.train(resume=resume)
-    (run_dir / "checkpoints" / "buffer.pt").unlink(missing_ok=True)  # finished: never resumed
+    (ckpt / "buffer.pt").unlink(missing_ok=True)  # finished: never resumed
     config = training_config(job.recipe, job.overrides)  # cfg without where it ran
     result = _result(summary, job, config, prov, Path(runs_root).parent)
-    if resumes.exists():
-        result["resumed_at_frames"] = json.loads(resumes.read_text())
+    if resumed_at:
+        result["resumed_at_frames"] = resumed_at
     return result
 
 
