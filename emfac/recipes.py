@@ -14,6 +14,7 @@ key and the recipe. A scale with no file of its own (``7v7``) is built from the 
 """
 from __future__ import annotations
 
+import copy
 import functools
 import os
 import re
@@ -213,6 +214,19 @@ def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
     recipe = f"{algo}_{scale}"
     overrides = _paper_switch(overrides, algo, recipe)
     root = recipes_dir()
+    files = [root / "base.yaml", root / "algorithms" / f"{algo}.yaml",
+             root / "envs" / f"{scale}.yaml", root / "scales" / f"{scale}.yaml"]
+    texts = tuple(p.read_bytes() if p.exists() else None for p in files)
+    # a copy of the merged files: a report composes a hundred runs of a few recipes
+    cfg = copy.deepcopy(_recipe_files(root, algo, scale, texts))
+    return apply_overrides(cfg, overrides)
+
+
+@functools.lru_cache(maxsize=256)
+def _recipe_files(root: Path, algo: str, scale: str, texts: tuple) -> DictConfig:
+    """base.yaml, the algorithm's and the scale's (or environment's) files merged. ``texts``,
+    the files' contents, are the cache's key, so an edited file is read again."""
+    recipe = f"{algo}_{scale}"
     cfg = _load(root / "base.yaml", recipe)
     OmegaConf.set_struct(cfg, True)
     OmegaConf.set_struct(cfg.env.kwargs, False)
@@ -226,7 +240,7 @@ def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
     else:
         cfg = _merge(cfg, {"env": {"n_defenders": int(scale.split("v")[0])}}, recipe, scale)
     cfg.recipe = recipe
-    return apply_overrides(cfg, overrides)
+    return cfg
 
 
 def show_recipe(name: str, overrides: Sequence[str] = ()) -> str:

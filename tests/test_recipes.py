@@ -80,6 +80,22 @@ def test_overrides_apply():
     assert (cfg.seed, cfg.trainer.total_frames, cfg.env.n_defenders) == (3, 20000, 7)
 
 
+def test_a_composed_config_is_the_callers_and_an_edited_recipe_is_read_again(tmp_path,
+                                                                            monkeypatch):
+    import shutil
+
+    cfg = compose("itd3_5v5")
+    cfg.trainer.tau = 0.5  # what a caller does with its copy stays there
+    assert compose("itd3_5v5").trainer.tau == 0.05
+    recipes = tmp_path / "recipes"
+    shutil.copytree(Path(__file__).parents[1] / "recipes", recipes)
+    monkeypatch.setenv("EMFAC_RECIPES", str(recipes))
+    scale = recipes / "scales" / "5v5.yaml"
+    assert compose("itd3_5v5").env.num_envs == 64
+    scale.write_text(scale.read_text().replace("num_envs: 64", "num_envs: 32"))
+    assert compose("itd3_5v5").env.num_envs == 32
+
+
 @pytest.mark.parametrize("name,overrides,needle", [
     ("itd3_5v5", ["trainer.totl_frames=10"], "trainer.totl_frames"),
     ("itd3_5v5", ["nope=1"], "nope"),
