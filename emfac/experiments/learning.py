@@ -199,7 +199,7 @@ _COLS = ["algo", "scale", "seeds", "test_reward_mean", "test_reward_std", "succe
 
 def _grid(cfg, out, algos):
     """The grid's jobs, run. ``scales`` and ``seeds`` (None: the budget's) pick a part of
-    it: a part trains the same jobs as the whole grid, so a grid too big for one sitting is
+    it: a part trains the same jobs as the whole grid, so a grid too big for one invocation is
     taken in parts through the job store."""
     b = BUDGETS[cfg.budget]
     b = {**b, "scales": list(cfg.scales or b["scales"]), "seeds": list(cfg.seeds or b["seeds"])}

@@ -11,7 +11,7 @@ Ray task (Ray starts itself on this machine, or joins a cluster through ``RAY_AD
 Ctrl-C (or SIGTERM) stops the workers; the results stored so far stay, so running the same
 command again trains only what is missing. A job's run lives in ``<store>/runs/<recipe>/<key>``,
 and a job whose run was stopped before it finished goes on from that run's last checkpoint
-(a long grid trains across several sittings). Its replay buffer is written only when a signal
+(a long grid trains over several invocations). Its replay buffer is written only when a signal
 stops it (``checkpoint.save_buffer=stop``: about 290 MB at 10v10, too much for every checkpoint), so
 a run killed outright refills its buffer on resume; the result lists the frames it resumed at
 (``resumed_at_frames``). ``clean_store`` (``emfac clean``) removes the runs' folders.
