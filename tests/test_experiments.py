@@ -73,11 +73,12 @@ def test_an_interrupted_experiment_resumes_its_finished_runs(tmp_path):
 def test_a_stopped_job_goes_on_from_its_checkpoint_and_buffer(tmp_path, monkeypatch, capsys):
     from emfac import trainer as trainer_module
     from emfac.experiments.learning import job
-    from emfac.experiments.runner import run_job
+    from emfac.experiments.runner import run_job, stopped_at
     from emfac.signals import Interrupted
 
     j = job("itd3", 2, 0, "smoke", extra=("trainer.total_frames=320",))
     runs = tmp_path / "runs"
+    assert stopped_at(j, tmp_path) is None  # no run yet
     start = trainer_module.start_run
 
     def start_then_stop(cfg):  # as a signal would: the update loop sees stop_requested
@@ -97,13 +98,14 @@ def test_a_stopped_job_goes_on_from_its_checkpoint_and_buffer(tmp_path, monkeypa
         run_job(j, str(runs), in_process=True)
     monkeypatch.undo()
     ckpt = runs / j.recipe / j.key / "checkpoints"
-    stopped_at = torch.load(ckpt / "last.pt", weights_only=True)["frames"]
-    assert 128 <= stopped_at < 320
-    assert torch.load(ckpt / "buffer.pt", weights_only=True)["frames"] == stopped_at
+    stop = torch.load(ckpt / "last.pt", weights_only=True)["frames"]
+    assert 128 <= stop < 320
+    assert torch.load(ckpt / "buffer.pt", weights_only=True)["frames"] == stop
+    assert stopped_at(j, tmp_path).startswith(f"{stop} of 320 frames in its checkpoint")
     capsys.readouterr()
     result = run_job(j, str(runs), in_process=True)
     assert "refills" not in capsys.readouterr().err  # the stopped run's buffer was read back
-    assert result["frames"] == 320 and result["resumed_at_frames"] == [stopped_at]
+    assert result["frames"] == 320 and result["resumed_at_frames"] == [stop]
     assert [r["frames"] for r in result["curve"]] == [64 * k for k in range(1, 6)]
     assert not (ckpt / "buffer.pt").exists()  # a finished job's buffer is not kept
 
@@ -130,11 +132,14 @@ def test_a_part_of_a_grid_trains_the_whole_grid_s_jobs(tmp_path):
     assert {r["scale"] for r in _rows(out / "curves.csv")} == {"1"}
 
 
-def test_train_false_reports_the_stored_part_and_lists_the_rest(tmp_path):
+def test_train_false_reports_the_stored_part_and_lists_the_rest(tmp_path, capsys):
     common = ["budget=smoke", "workers=1", f"jobs={tmp_path / 'store'}", "algos=[itd3]"]
     run_experiment("main_results", [*common, "seeds=[1]", f"out={tmp_path / 'part'}"])
+    capsys.readouterr()
     out = run_experiment("main_results", [*common, "seeds=[0,1]", "train=false",
                                           f"out={tmp_path / 'look'}"])
+    said = capsys.readouterr().out
+    assert "not trained yet: itd3_2v2-s0-" in said and "itd3_2v2-s1-" not in said
     assert len(list((tmp_path / "store").glob("*.json"))) == 1  # seed 0 was not trained
     assert {r["seed"] for r in _rows(out / "curves.csv")} == {"1"}
     summary = (out / "summary.md").read_text()

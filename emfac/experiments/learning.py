@@ -15,7 +15,7 @@ import numpy as np
 from .job_store import Job, add_runs, config_difference, lookup, make_job
 from .registry import ExperimentError, experiment
 from .report import markdown_table, pyplot, save_png, write_csv, write_markdown
-from .runner import run_jobs
+from .runner import run_jobs, stopped_at
 
 # the paper's Section V-B algorithms, and EMFAC w/o EMF so that one grid holds every baseline
 PAPER_ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3", "haddpg", "hatd3", "mtmfac",
@@ -86,7 +86,12 @@ def _run(cfg, jobs, out):
     for j in jobs:
         if j.key not in have:
             status, _, reason = lookup(j, Path(cfg.jobs))
-            missing.append(j.key if status == "missing" else f"{j.key} ({status}: {reason})")
+            if status == "missing" and (progress := stopped_at(j, Path(cfg.jobs))):
+                status, reason = "unfinished", progress
+            missing.append(f"{j.key} ({status}: {reason})" if reason else j.key)
+    if not cfg.train:
+        for m in missing:
+            print(f"not trained yet: {m}")
     return results, missing
 
 

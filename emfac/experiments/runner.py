@@ -39,6 +39,30 @@ class RunsInterrupted(Exception):
     """The launcher was stopped by a signal; the finished results are in the store."""
 
 
+def job_run_dir(job: Job, runs_root) -> Path:
+    """Where ``job`` trains: ``<runs_root>/<recipe>/<key>`` (``runs_root`` is ``<store>/runs``)."""
+    return Path(runs_root) / job.recipe / job.key
+
+
+def stopped_at(job: Job, store_dir) -> str | None:
+    """How far an unfinished ``job`` got, for a listing of what is not trained yet: the frames
+    in its run's checkpoint, from which the next run of the command goes on; None when it
+    has no run with a checkpoint."""
+    from emfac.errors import CheckpointError
+    from emfac.run_files import has_checkpoint, read_checkpoint
+
+    ckpt = job_run_dir(job, Path(store_dir) / "runs") / "checkpoints"
+    if not has_checkpoint(ckpt):
+        return None
+    total = training_config(job.recipe, job.overrides)["trainer.total_frames"]
+    try:
+        frames = int(read_checkpoint(ckpt, doing="reading")[0]["frames"])
+    except CheckpointError:
+        return "its checkpoint is unreadable: it starts again"
+    return (f"{frames:,} of {total:,} frames".replace(",", " ")
+            + " in its checkpoint, where the same command goes on")
+
+
 def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     """Train one job to the end and return its summary with its metrics rows.
 
@@ -53,7 +77,7 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
     from emfac.trainer import resume_run, start_run
 
     torch.set_num_threads(1)
-    run_dir = Path(runs_root) / job.recipe / job.key
+    run_dir = job_run_dir(job, runs_root)
     ckpt, resumes = run_dir / "checkpoints", run_dir / "resumed_at_frames.json"
     resume = has_checkpoint(ckpt)
     resumed_at = []
