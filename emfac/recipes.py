@@ -155,9 +155,10 @@ def split_name(name: str) -> tuple[str, str]:
     )
 
 
-def _load(path: Path, recipe: str) -> DictConfig:
+def _load(path: Path, recipe: str, text: bytes) -> DictConfig:
+    """``text``, the contents of recipe file ``path``, parsed as ``OmegaConf.load`` would."""
     try:
-        return OmegaConf.load(path)
+        return OmegaConf.create(text.decode())
     except Exception as e:  # yaml syntax
         raise RecipeError(f"recipe {recipe!r}: cannot read {path}: {e}") from e
 
@@ -214,31 +215,32 @@ def compose(name: str, overrides: Sequence[str] = ()) -> DictConfig:
     recipe = f"{algo}_{scale}"
     overrides = _paper_switch(overrides, algo, recipe)
     root = recipes_dir()
-    files = [root / "base.yaml", root / "algorithms" / f"{algo}.yaml",
-             root / "envs" / f"{scale}.yaml", root / "scales" / f"{scale}.yaml"]
+    files = (root / "base.yaml", root / "algorithms" / f"{algo}.yaml",
+             root / "envs" / f"{scale}.yaml", root / "scales" / f"{scale}.yaml")
     texts = tuple(p.read_bytes() if p.exists() else None for p in files)
     # a copy of the merged files: a report composes a hundred runs of a few recipes
-    cfg = copy.deepcopy(_recipe_files(root, algo, scale, texts))
+    cfg = copy.deepcopy(_recipe_files(files, texts, recipe))
     return apply_overrides(cfg, overrides)
 
 
 @functools.lru_cache(maxsize=256)
-def _recipe_files(root: Path, algo: str, scale: str, texts: tuple) -> DictConfig:
-    """base.yaml, the algorithm's and the scale's (or environment's) files merged. ``texts``,
-    the files' contents, are the cache's key, so an edited file is read again."""
-    recipe = f"{algo}_{scale}"
-    cfg = _load(root / "base.yaml", recipe)
+def _recipe_files(files: tuple, texts: tuple, recipe: str) -> DictConfig:
+    """The recipe's ``files`` (base.yaml, the algorithm's, the environment's, the scale's)
+    merged from their contents ``texts`` (None: no such file), which are the cache's key, so
+    an edited file is parsed again."""
+    base, algo, env, scale = files
+    base_text, algo_text, env_text, scale_text = texts
+    cfg = _load(base, recipe, base_text)
     OmegaConf.set_struct(cfg, True)
     OmegaConf.set_struct(cfg.env.kwargs, False)
-    cfg = _merge(cfg, _load(root / "algorithms" / f"{algo}.yaml", recipe), recipe,
-                 f"algorithms/{algo}.yaml")
-    scale_file = root / "scales" / f"{scale}.yaml"
-    if scale in environments():
-        cfg = _merge_env_file(cfg, root / "envs" / f"{scale}.yaml", recipe)
-    elif scale_file.exists():
-        cfg = _merge(cfg, _load(scale_file, recipe), recipe, f"scales/{scale}.yaml")
+    cfg = _merge(cfg, _load(algo, recipe, algo_text), recipe, f"algorithms/{algo.name}")
+    if env_text is not None:
+        cfg = _merge_env_file(cfg, _load(env, recipe, env_text), recipe, env.name)
+    elif scale_text is not None:
+        cfg = _merge(cfg, _load(scale, recipe, scale_text), recipe, f"scales/{scale.name}")
     else:
-        cfg = _merge(cfg, {"env": {"n_defenders": int(scale.split("v")[0])}}, recipe, scale)
+        n = int(scale.stem.split("v")[0])
+        cfg = _merge(cfg, {"env": {"n_defenders": n}}, recipe, scale.stem)
     cfg.recipe = recipe
     return cfg
 
@@ -288,13 +290,13 @@ def flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def _merge_env_file(cfg: DictConfig, path: Path, recipe: str) -> DictConfig:
-    """Merge ``envs/<env>.yaml``; its ``env.kwargs`` (none: empty) replace base.yaml's."""
-    env_file = _load(path, recipe)
+def _merge_env_file(cfg: DictConfig, env_file: DictConfig, recipe: str, name: str) -> DictConfig:
+    """Merge ``envs/<name>`` (``env_file``); its ``env.kwargs`` (none: empty) replace
+    base.yaml's."""
     kwargs = OmegaConf.select(env_file, "env.kwargs", default=None)
     cfg.env.kwargs = OmegaConf.create(OmegaConf.to_container(kwargs) if kwargs else {})
     OmegaConf.set_struct(cfg.env.kwargs, False)
-    return _merge(cfg, env_file, recipe, f"envs/{path.name}")
+    return _merge(cfg, env_file, recipe, f"envs/{name}")
 
 
 def apply_overrides(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
