@@ -6,14 +6,14 @@ import argparse
 
 import torch
 
-from . import algo_bench, env_bench, inference_bench, train_bench
+from . import algo_bench, env_bench, inference_bench, td3_floor, train_bench
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--batches", default="1,64,256")
-    parser.add_argument("--only", choices=["env", "train", "algos", "inference"], default=None)
+    parser.add_argument("--only", choices=["env", "train", "floor", "algos", "inference"], default=None)
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: torch's choice, the machine's cores)")
     args = parser.parse_args(argv)
@@ -24,6 +24,9 @@ def main(argv=None) -> None:
         env_bench.run(batches=batches, device=args.device)
     if args.only in (None, "train"):
         train_bench.main([] if args.threads is None else ["--threads", str(args.threads)])
+    if args.only in (None, "floor"):
+        # TD3's update beside the plainest torch update of the same arithmetic (one thread)
+        td3_floor.main(["--updates", "20", "--rounds", "5"])
     if args.only in (None, "algos"):
         # EMFAC's overhead over ITD3 (training and frozen) at 20 per side, and the
         # sequential update's cost (HATD3) at 10, 20 and 50 per side

@@ -100,3 +100,15 @@ def test_a_peer_script_gives_its_last_json_line_or_its_error(monkeypatch, tmp_pa
         "threads": "1", "args": 2}
     with pytest.raises(SystemExit, match=r"(?s)bad.py failed \(1\).*no vmas here"):
         peers._run_peer_script(Path(sys.executable), "bad.py")
+
+
+def test_the_plain_td3_floor_has_the_recipes_layer_sizes_and_rows():
+    """benchmarks.td3_floor reads the layer sizes off the recipe's own actor and critics, so
+    its plain update does the same arithmetic on the same rows per minibatch."""
+    from benchmarks.td3_floor import sides, timed
+
+    ours, plain, rows, actor, critic = sides("itd3_pendulum", updates=1)
+    assert actor == [3, 400, 300, 1]  # Pendulum's 3 observations, the recipe's [400, 300]
+    assert critic == [4, 400, 300, 1]  # observation and action
+    assert rows == 256  # batch 256, one agent
+    assert timed(ours, 1) > 0 and timed(plain, 1) > 0
