@@ -29,8 +29,13 @@ shared deterministic evaluation (``benchmarks/peer_eval.py``).
 
 A peer lives in its own virtual environment under ``.peers/<name>/``, made on first use
 (torch by its exact version first, so pip takes the local CPU wheel); a peer that cannot be
-installed is skipped with the reason. ``--write-docs`` writes each case's table between
-``<!-- peers:<case> -->`` and ``<!-- /peers:<case> -->`` in docs/performance.md.
+installed is skipped with the reason.
+
+Each side's row is kept as it finishes in ``results/peers/<case>.json`` (a later run of the
+same side, algorithm, scale, seed and settings replaces it), so seeds run at different times
+make one table and a stopped run loses only the side it was on. ``--write-docs`` writes the
+case's table, every recorded row with this run's settings, between ``<!-- peers:<case> -->``
+and ``<!-- /peers:<case> -->`` in docs/performance.md.
 """
 from __future__ import annotations
 
@@ -47,6 +52,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PEERS_DIR = ROOT / ".peers"
+RECORDS_DIR = ROOT / "results" / "peers"
 
 
 def _version(module: str) -> str:
@@ -328,10 +334,46 @@ def write_docs(text: str, path: Path = ROOT / "docs" / "performance.md",
     path.write_text(fill_blocks(doc, {name: text}, prefix="peers", keep_others=True))
 
 
-def _note(command: str) -> str:
-    load = os.getloadavg()
+def _identity(r: dict) -> tuple:
+    return tuple(r.get(k) for k in ("side", "algo", "scale", "seed"))
+
+
+def _settings(r: dict) -> tuple:
+    return tuple(r.get(k) for k in ("frames", "steps", "episodes"))
+
+
+def record(case: str, row: dict, records: Path | None = None) -> None:
+    """Keep ``row`` (with the load average at its end) in ``results/peers/<case>.json``, in
+    place of a row of the same side, algorithm, scale and seed run with the same settings."""
+    path = (records or RECORDS_DIR) / f"{case}.json"
+    rows = json.loads(path.read_text()) if path.exists() else []
+    row = {**row, "load1": round(os.getloadavg()[0], 2)}
+    rows = [r for r in rows if (_identity(r), _settings(r)) != (_identity(row), _settings(row))]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(rows + [row], indent=1) + "\n")
+    os.replace(tmp, path)  # a run killed while writing leaves the record as it was
+
+
+def recorded(case: str, like: dict, records: Path | None = None) -> list[dict]:
+    """The case's recorded rows with ``like``'s settings, by scale and seed (the sides of one
+    seed in the order they ran)."""
+    path = (records or RECORDS_DIR) / f"{case}.json"
+    rows = json.loads(path.read_text()) if path.exists() else []
+    rows = [r for r in rows if _settings(r) == _settings(like)]
+    return sorted(rows, key=lambda r: (r.get("scale") or 0, r["seed"]))
+
+
+def _note(command: str, rows: list[dict]) -> str:
+    loads = [r["load1"] for r in rows if "load1" in r] or [os.getloadavg()[0]]
+    load = (f"{min(loads):.1f}" if max(loads) - min(loads) < 0.05
+            else f"{min(loads):.1f}-{max(loads):.1f}")
     return (f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
-            f"average {load[0]:.1f} at the end; command: `{command}`.\n")
+            f"average {load} at the end of each side; command: `{command}`.\n")
+
+
+def _seeds(rows: list[dict]) -> str:
+    return " ".join(str(s) for s in sorted({r["seed"] for r in rows}))
 
 
 def _in_turn(sides: list, k: int) -> list:
@@ -359,11 +401,12 @@ def case_pendulum_sb3(a) -> list[dict]:
         for fn, head in _in_turn(sides, i):
             rows.append(fn(*head, seed, a.steps, episodes, a.eval_seed))
             r = rows[-1]
+            record("pendulum_sb3", r)
             print(f"{r['side']}, seed {seed}: {r['wall_s']:.0f} s, "
                   f"{r['steps'] / r['wall_s']:.1f} steps/s, return {r['return_mean']:.1f}")
+    rows = recorded("pendulum_sb3", rows[-1]) if rows else rows
     text = table(rows)
-    note = _note(f"python -m benchmarks.peers --seeds {' '.join(map(str, a.seeds))} "
-                 f"--steps {a.steps}")
+    note = _note(f"python -m benchmarks.peers --seeds {_seeds(rows)} --steps {a.steps}", rows)
     _publish(text, note, "pendulum_sb3", a)
     return rows
 
@@ -381,15 +424,17 @@ def case_navigation_benchmarl(a) -> list[dict]:
             for fn, head in _in_turn(sides, i + j):
                 rows.append(fn(*head, algo, seed, a.frames, episodes, a.eval_seed))
                 r = rows[-1]
+                record("navigation_benchmarl", r)
                 print(f"{_label(r)}, seed {seed}: {r['wall_s']:.0f} s, "
                       f"{r['frames'] / r['wall_s']:.0f} frames/s, "
                       f"{r['updates'] / r['wall_s']:.1f} updates/s, "
                       f"return {r['return_mean']:.2f}", flush=True)
-    games = {round(r["obs_checksum"], 6) for r in rows}
+    rows = recorded("navigation_benchmarl", rows[-1]) if rows else rows
+    games = {round(r["obs_checksum"], 6) for r in rows if "obs_checksum" in r}
+    algos = [x for x in NAVIGATION_OVERRIDES if any(r["algo"] == x for r in rows)]
     text = table_navigation(rows)
     note = _note(f"python -m benchmarks.peers --cases navigation_benchmarl --algos "
-                 f"{' '.join(a.algos)} --seeds {' '.join(map(str, a.seeds))} "
-                 f"--frames {a.frames}")
+                 f"{' '.join(algos)} --seeds {_seeds(rows)} --frames {a.frames}", rows)
     if len(games) > 1:
         note += "\nThe sides did not play the same evaluation games (first observations differ).\n"
     _publish(text, note, "navigation_benchmarl", a)
@@ -405,13 +450,15 @@ def case_game_stock(a) -> list[dict]:
             for stock in _in_turn([False, True], i):
                 rows.append(run_game(stock, scale, seed, a.game_frames))
                 r = rows[-1]
+                record("game_stock", r)
                 print(f"{r['side']} {scale}v{scale}, seed {seed}: {r['wall_s']:.0f} s, "
                       f"{r['updates'] / r['wall_s']:.1f} updates/s, success "
                       f"{r['success_rate']:.3f}", flush=True)
+    rows = recorded("game_stock", rows[-1]) if rows else rows
+    scales = " ".join(str(s) for s in sorted({r["scale"] for r in rows}))
     text = table_game(rows)
-    note = _note(f"python -m benchmarks.peers --cases game_stock --scales "
-                 f"{' '.join(map(str, a.scales))} --seeds {' '.join(map(str, a.seeds))} "
-                 f"--game-frames {a.game_frames}")
+    note = _note(f"python -m benchmarks.peers --cases game_stock --scales {scales} --seeds "
+                 f"{_seeds(rows)} --game-frames {a.game_frames}", rows)
     _publish(text, note, "game_stock", a)
     return rows
 

@@ -112,3 +112,24 @@ def test_the_plain_td3_floor_has_the_recipes_layer_sizes_and_rows():
     assert critic == [4, 400, 300, 1]  # observation and action
     assert rows == 256  # batch 256, one agent
     assert timed(ours, 1) > 0 and timed(plain, 1) > 0
+
+
+def test_a_recorded_row_replaces_its_own_and_a_table_takes_only_its_settings(tmp_path):
+    """benchmarks.peers.record / recorded: seeds run at different times make one table; a rerun
+    of one side replaces its row; rows run with other settings stay out of the table."""
+    from benchmarks.peers import record, recorded
+
+    def row(side, seed, frames=300, wall=10.0):
+        return {"side": side, "algo": "iddpg", "seed": seed, "frames": frames, "episodes": 4,
+                "wall_s": wall}
+
+    record("nav", row("ours", 1), tmp_path)
+    record("nav", row("peer", 1), tmp_path)
+    record("nav", row("ours", 0), tmp_path)
+    record("nav", row("ours", 1, wall=20.0), tmp_path)  # the same side and seed, rerun
+    record("nav", row("ours", 0, frames=600), tmp_path)  # another length: another table
+    table = recorded("nav", row("ours", 0), tmp_path)
+    assert [(r["side"], r["seed"], r["wall_s"]) for r in table] == [
+        ("ours", 0, 10.0), ("peer", 1, 10.0), ("ours", 1, 20.0)]
+    assert all("load1" in r for r in table)
+    assert not list(tmp_path.glob("*.tmp"))
