@@ -67,6 +67,9 @@ class Trainer:
         self.frames = 0
         self.episodes = 0
         self.updates = 0
+        # updates of a collected batch that a stop cut short: the resumed run does them first,
+        # so a run stopped and resumed makes as many updates as one that was not
+        self.updates_owed = 0
         self.rows = 0
         self.wall_time = 0.0
         self.hooks = {"checkpoint": []}  # callables(trainer) run after each checkpoint
@@ -145,7 +148,7 @@ class Trainer:
         sd = {
             "format": CHECKPOINT_FORMAT,
             "frames": self.frames, "episodes": self.episodes, "updates": self.updates,
-            "rows": self.rows, "wall_time": self.wall_time,
+            "updates_owed": self.updates_owed, "rows": self.rows, "wall_time": self.wall_time,
             "torch_rng": torch.get_rng_state(),
             "actor": self.actor.state_dict(),
         }
@@ -187,6 +190,7 @@ class Trainer:
         self._last_is_good = path.name == "last.pt"
         self.frames, self.episodes = sd["frames"], sd["episodes"]
         self.updates, self.rows, self.wall_time = sd["updates"], sd["rows"], sd["wall_time"]
+        self.updates_owed = int(sd.get("updates_owed", 0))  # checkpoints before the key: 0
         torch.set_rng_state(sd["torch_rng"])
         try:
             self.actor.load_state_dict(sd["actor"])
@@ -265,10 +269,14 @@ class Trainer:
                 self.frames += batch.numel()
                 learning = len(self.buffer) >= max(int(t.learning_starts), int(t.batch_size))
                 if learning:
-                    for td in self.buffer.sample_many(int(t.updates_per_batch)):
+                    due = int(t.updates_per_batch) + self.updates_owed
+                    done = 0
+                    for td in self.buffer.sample_many(due):
                         window.losses(self.update(td))
+                        done += 1
                         if self.stop_requested:
                             break
+                    self.updates_owed = due - done
                 self.wall_time = wall0 + time.perf_counter() - t0
                 final = self.frames >= total or (
                     bool(t.max_wall_time_s) and self.wall_time >= float(t.max_wall_time_s))

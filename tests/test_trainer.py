@@ -12,7 +12,7 @@ from test_trainer_common import TINY, game  # noqa: F401
 from emfac.envs import env_info
 from emfac.recipes import compose
 from emfac.registry import CRITIC_INPUTS
-from emfac.trainer import Trainer, resume_run, start_run
+from emfac.trainer import Interrupted, Trainer, resume_run, start_run
 
 ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3"]
 
@@ -411,3 +411,27 @@ def test_an_update_never_waits_for_the_host(recipe, extra):
         for td in batches:  # TD3's delayed actor step and target update included
             out = tr.learner.update(td)
             assert out and all(isinstance(v, torch.Tensor) for v in out.values())
+
+
+def test_a_run_stopped_between_updates_makes_them_up_when_resumed():
+    """A stop inside a batch's updates saves the updates still owed; the resumed run does them
+    first, so it ends with the updates of a run that was never stopped."""
+    ref = start_run(compose("itd3_2v2", TINY + ["run.id=ref", "trainer.updates_per_batch=3"]))
+    ref.train()
+    trainer = start_run(compose("itd3_2v2", TINY + ["run.id=cut", "trainer.updates_per_batch=3"]))
+    update = trainer.update
+
+    def update_then_stop(td):  # the signal arrives during the second batch's first update
+        out = update(td)
+        if trainer.updates == 4:
+            trainer.stop_requested = True
+        return out
+
+    trainer.update = update_then_stop
+    with pytest.raises(Interrupted):
+        trainer.train()
+    assert trainer.updates == 4 and trainer.updates_owed == 2
+    resumed = resume_run(trainer.run_dir)
+    summary = resumed.train(resume=True)
+    assert summary["frames"] == 128
+    assert summary["updates"] == ref.updates == 12  # 4 learning batches of 3
