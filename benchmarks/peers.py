@@ -342,24 +342,29 @@ def _settings(r: dict) -> tuple:
     return tuple(r.get(k) for k in ("frames", "steps", "episodes"))
 
 
+def _record_file(case: str, records: Path | None) -> tuple[Path, list[dict]]:
+    """``results/peers/<case>.json`` (or under ``records``) and the rows it holds."""
+    path = (records or RECORDS_DIR) / f"{case}.json"
+    return path, json.loads(path.read_text()) if path.exists() else []
+
+
 def record(case: str, row: dict, records: Path | None = None) -> None:
     """Keep ``row`` (with the load average at its end) in ``results/peers/<case>.json``, in
     place of a row of the same side, algorithm, scale and seed run with the same settings."""
-    path = (records or RECORDS_DIR) / f"{case}.json"
-    rows = json.loads(path.read_text()) if path.exists() else []
+    from emfac.run_files import atomic_write
+
+    path, rows = _record_file(case, records)
     row = {**row, "load1": round(os.getloadavg()[0], 2)}
     rows = [r for r in rows if (_identity(r), _settings(r)) != (_identity(row), _settings(row))]
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(rows + [row], indent=1) + "\n")
-    os.replace(tmp, path)  # a run killed while writing leaves the record as it was
+    # a run killed while writing leaves the record as it was
+    atomic_write(path, json.dumps(rows + [row], indent=1) + "\n")
 
 
 def recorded(case: str, like: dict, records: Path | None = None) -> list[dict]:
     """The case's recorded rows with ``like``'s settings, by scale and seed (the sides of one
     seed in the order they ran)."""
-    path = (records or RECORDS_DIR) / f"{case}.json"
-    rows = json.loads(path.read_text()) if path.exists() else []
+    _, rows = _record_file(case, records)
     rows = [r for r in rows if _settings(r) == _settings(like)]
     return sorted(rows, key=lambda r: (r.get("scale") or 0, r["seed"]))
 
@@ -376,7 +381,7 @@ def _seeds(rows: list[dict]) -> str:
     return " ".join(str(s) for s in sorted({r["seed"] for r in rows}))
 
 
-def _in_turn(sides: list, k: int) -> list:
+def in_turn(sides: list, k: int) -> list:
     """``sides`` in order for the ``k``-th repetition, reversed for every other one: neither
     side always runs first on a machine whose load drifts."""
     return sides if k % 2 == 0 else sides[::-1]
@@ -398,7 +403,7 @@ def case_pendulum_sb3(a) -> list[dict]:
     rows = []
     for i, seed in enumerate(a.seeds):
         sides = [(run_ours, ()), (run_peer, (python,))]
-        for fn, head in _in_turn(sides, i):
+        for fn, head in in_turn(sides, i):
             rows.append(fn(*head, seed, a.steps, episodes, a.eval_seed))
             r = rows[-1]
             record("pendulum_sb3", r)
@@ -421,7 +426,7 @@ def case_navigation_benchmarl(a) -> list[dict]:
     for i, seed in enumerate(a.seeds):
         for j, algo in enumerate(a.algos):
             sides = [(run_ours_navigation, ()), (run_peer_navigation, (python,))]
-            for fn, head in _in_turn(sides, i + j):
+            for fn, head in in_turn(sides, i + j):
                 rows.append(fn(*head, algo, seed, a.frames, episodes, a.eval_seed))
                 r = rows[-1]
                 record("navigation_benchmarl", r)
@@ -447,7 +452,7 @@ def case_game_stock(a) -> list[dict]:
     rows = []
     for scale in a.scales:
         for i, seed in enumerate(a.seeds):
-            for stock in _in_turn([False, True], i):
+            for stock in in_turn([False, True], i):
                 rows.append(run_game(stock, scale, seed, a.game_frames))
                 r = rows[-1]
                 record("game_stock", r)

@@ -5,7 +5,7 @@
 
 For each recipe, ``Trainer.update`` (TorchRL's replay sample aside: the minibatches are drawn
 before the clock starts) beside a TD3 update written as Stable-Baselines3 writes it: plain
-``nn.Sequential`` MLPs of the recipe's layer sizes (read off its actor and critics), the
+``nn.Linear`` MLPs (TorchRL's ``MLP``) of the recipe's layer sizes (read off its actor and critics), the
 same rows per minibatch (batch x agents), twin critics, a delayed actor step and the soft
 target update as one ``torch._foreach_lerp_``, two Adam optimisers, no tensordict. The plain
 side is the floor any TorchRL-based update of that size can reach on this machine; the ratio
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import itertools
 import json
 import os
 import statistics
@@ -27,9 +26,12 @@ import time
 
 import torch
 from torch import nn
+from torchrl.modules import MLP
 
 from emfac.recipes import compose
 from emfac.trainer import Trainer
+
+from .peers import in_turn
 
 
 def layer_sizes(params, prefix: str) -> list[int]:
@@ -39,13 +41,10 @@ def layer_sizes(params, prefix: str) -> list[int]:
     return [int(shapes[0][-2])] + [int(s[-1]) for s in shapes]
 
 
-def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(itertools.pairwise(sizes)):
-        layers.append(nn.Linear(a, b))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers, *([out_act] if out_act is not None else []))
+def mlp(sizes: list[int]) -> MLP:
+    """TorchRL's plain ``nn.Sequential`` of ``nn.Linear`` and ReLU with these sizes."""
+    return MLP(in_features=sizes[0], out_features=sizes[-1], num_cells=sizes[1:-1],
+               activation_class=nn.ReLU)
 
 
 class PlainTD3:
@@ -53,7 +52,7 @@ class PlainTD3:
 
     def __init__(self, actor_sizes, critic_sizes, gamma, tau, policy_noise, noise_clip,
                  actor_lr, critic_lr, delay=2):
-        self.actor = mlp(actor_sizes, nn.Tanh())
+        self.actor = nn.Sequential(mlp(actor_sizes), nn.Tanh())
         self.critics = nn.ModuleList([mlp(critic_sizes), mlp(critic_sizes)])
         self.actor_t, self.critics_t = copy.deepcopy(self.actor), copy.deepcopy(self.critics)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=actor_lr)
@@ -131,8 +130,7 @@ def measure(recipe: str, updates: int, rounds: int, threads: int) -> dict:
     ours(), theirs()  # warm-up
     t_ours, t_plain = [], []
     for k in range(rounds):
-        pair = [(ours, t_ours), (theirs, t_plain)]
-        for fn, out in (pair if k % 2 == 0 else pair[::-1]):
+        for fn, out in in_turn([(ours, t_ours), (theirs, t_plain)], k):
             out.append(timed(fn, updates))
     return {"recipe": recipe, "rows": n_rows, "actor": actor_sizes, "critic": critic_sizes,
             "trainer_ms": statistics.median(t_ours), "plain_ms": statistics.median(t_plain)}
