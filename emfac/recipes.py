@@ -27,6 +27,11 @@ from omegaconf.errors import OmegaConfBaseException
 from emfac.envs import ENVS
 from emfac.errors import RecipeError
 
+PRECISIONS = ("float32", "bfloat16")
+"""The values of ``trainer.precision`` (emfac/precision.py runs them)."""
+REPLAY_OBS_DTYPES = ("float32", "float16")
+"""The values of ``trainer.replay_obs_dtype``: how the replay stores observations."""
+
 SCALE_RE = re.compile(r"^(\d+)v(\d+)(?:_([a-z]+))?$")
 DEFAULT_SCALE = "5v5"
 
@@ -324,6 +329,10 @@ def validate(cfg: DictConfig) -> None:
         need(isinstance(v, int) and v > 0, f"trainer.{key} must be a positive integer, got {v!r}")
     need(isinstance(t.updates_per_batch, int) and t.updates_per_batch >= 0,
          "trainer.updates_per_batch must be an integer >= 0")
+    need(t.precision in PRECISIONS, f"trainer.precision must be one of "
+         f"{', '.join(PRECISIONS)}, got {t.precision!r}")
+    need(t.replay_obs_dtype in REPLAY_OBS_DTYPES, f"trainer.replay_obs_dtype must be one "
+         f"of {', '.join(REPLAY_OBS_DTYPES)}, got {t.replay_obs_dtype!r}")
     need(isinstance(t.n_step, int) and t.n_step >= 1,
          f"trainer.n_step must be an integer >= 1, got {t.n_step!r}")
     n = cfg.env.n_defenders

@@ -108,8 +108,11 @@ class ObsOnceReplay:
     def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
                  n_agents: int, margin: float = 0.05, store_acting: bool = False,
                  extra_keys: tuple = (), n_step: int = 1, gamma: float = 0.99,
-                 keep_one_step: bool = False, device="cpu"):
+                 keep_one_step: bool = False, device="cpu", obs_dtype=torch.float32):
         self.capacity = int(capacity)
+        # the frame ring's floating-point entries (and observation features) are stored in
+        # this dtype and returned as float32: float16 halves the largest part of the replay
+        self.obs_dtype = obs_dtype
         self.device = torch.device(device)  # both rings and every sample live here
         self.store_acting = store_acting  # keep ACTING_KEY (the losses' done-agent mask)
         self.extra_keys = tuple(extra_keys)  # more root keys to keep (a teacher's action)
@@ -136,7 +139,36 @@ class ObsOnceReplay:
     def __len__(self) -> int:
         return len(self.transitions)
 
+    def _stored(self, td: TensorDict) -> TensorDict:
+        if self.obs_dtype == torch.float32:
+            return td
+        return td.apply(lambda x: x.to(self.obs_dtype) if x.is_floating_point() else x)
+
+    def _read(self, positions: torch.Tensor) -> TensorDict:
+        td = self.frames.get(positions)
+        if self.obs_dtype == torch.float32:
+            return td
+        return td.apply(lambda x: x.float() if x.is_floating_point() else x)
+
+    def bytes_at_capacity(self, frame: TensorDict, feature_bytes: int = 0) -> int:
+        """The bytes both rings hold when full, from one collected ``frame`` (batch ``()``,
+        with ``"next"``); ``feature_bytes``: the observation features' bytes per stored
+        observation in float32 (they are stored in ``obs_dtype`` too)."""
+        one = frame.reshape(1, 1).clone()
+        obs_entry = self._stored(one.select(*OBS_KEYS, strict=False)).bytes()
+        # a key that a labeler writes (a teacher's action) is not in an environment's frame:
+        # counted at the action's size
+        for key in self.extra_keys:
+            if key not in one.keys(True):
+                one.set(key, torch.zeros_like(one.get(ROOT_KEYS[0])))
+        index = torch.zeros(1, dtype=torch.long, device=one.device)
+        transition = self._transition(one, index, index).bytes()
+        scale = torch.tensor([], dtype=self.obs_dtype).element_size() / 4
+        return int(self.obs_capacity * (obs_entry + feature_bytes * scale)
+                   + self.capacity * transition)
+
     def _write_obs(self, obs: TensorDict) -> torch.Tensor:
+        obs = self._stored(obs)
         k = obs.shape[0]
         gidx = torch.arange(self.obs_written, self.obs_written + k, device=self.device)
         self.frames.set(gidx % self.obs_capacity, obs)
@@ -165,6 +197,13 @@ class ObsOnceReplay:
         g_cur = self._write_obs(cur)
         g_next = g_cur + 1
         g_next[need] = self._write_obs(nxt[need])
+        self.transitions.extend(self._transition(batch, g_cur, g_next))
+
+    def _transition(self, batch: TensorDict, g_cur: torch.Tensor,
+                    g_next: torch.Tensor) -> TensorDict:
+        """The stored transitions of ``batch`` ``(E, T)``, whose observations went to the
+        global indices ``g_cur`` and their next ones to ``g_next`` (``(E * T,)``)."""
+        E, T = batch.shape
         tr = batch.select(*ROOT_KEYS, *self.extra_keys,
                           *[("next", *k) for k in NEXT_KEYS]).reshape(E * T)
         if self.store_acting:
@@ -186,7 +225,7 @@ class ObsOnceReplay:
             g_next = g_next.reshape(E, T).gather(1, multi["last"]).reshape(E * T)
         tr.set("obs_index", g_cur)
         tr.set("next_index", g_next)
-        self.transitions.extend(tr)
+        return tr
 
     def _valid(self, tr: TensorDict) -> torch.Tensor:
         return tr["obs_index"] >= self.obs_written - self.obs_capacity
@@ -210,17 +249,17 @@ class ObsOnceReplay:
                     break
             tr = tr[:bs]
         pos, next_pos = tr["obs_index"] % self.obs_capacity, tr["next_index"] % self.obs_capacity
-        obs = self.frames.get(pos)
-        nxt = self.frames.get(next_pos)
+        obs = self._read(pos)
+        nxt = self._read(next_pos)
         out = tr.exclude("obs_index", "next_index", "one_step_index")
         out.update(obs)
         out["next"].update(nxt)
         if self.keep_one_step:
-            out[ONE_STEP].update(self.frames.get(tr["one_step_index"] % self.obs_capacity))
+            out[ONE_STEP].update(self._read(tr["one_step_index"] % self.obs_capacity))
         for key, feature in self.features.items():
-            feature.fill(self.frames, torch.cat([pos, next_pos]))
-            out.set(key, feature.values[pos])
-            out["next"].set(key, feature.values[next_pos])
+            feature.fill(self._read, torch.cat([pos, next_pos]), self.obs_dtype)
+            out.set(key, feature.values[pos].float())
+            out["next"].set(key, feature.values[next_pos].float())
         return out
 
     # -- checkpointing (nested dicts of tensors: loadable with weights_only=True) ----------
@@ -274,13 +313,14 @@ class _ObsFeature:
         self.values: torch.Tensor | None = None
         self.valid = torch.zeros(capacity, dtype=torch.bool, device=device)
 
-    def fill(self, frames, positions: torch.Tensor) -> None:
+    def fill(self, read, positions: torch.Tensor, dtype=torch.float32) -> None:
+        """``read(positions)``: the stored observation entries there, as float32."""
         todo = positions[~self.valid[positions]].unique()
         if todo.numel() == 0:
             return
         with torch.no_grad():
-            new = self.fn(frames.get(todo))
+            new = self.fn(read(todo))
         if self.values is None:
-            self.values = new.new_zeros(self.valid.shape[0], *new.shape[1:])
+            self.values = new.new_zeros(self.valid.shape[0], *new.shape[1:], dtype=dtype)
         self.values[todo] = new
         self.valid[todo] = True

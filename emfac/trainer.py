@@ -35,7 +35,9 @@ from torchrl.modules import AdditiveGaussianModule
 from emfac.envs import env_entry, env_info, make_env
 from emfac.errors import CheckpointError, CheckpointMismatch, RecipeError
 from emfac.evaluate import evaluate, outcome_keys
+from emfac.memory import available_bytes, check_fits, parameter_bytes
 from emfac.metrics import COLUMNS, MetricsLog, Window
+from emfac.precision import OBS_DTYPES, resolve_precision, update_precision
 from emfac.progress import Progress
 from emfac.registry import ACTORS, LEARNERS
 from emfac.replay import ObsOnceReplay
@@ -83,6 +85,12 @@ class Trainer:
         self.resumed_at = None  # the frames of the checkpoint resume_run goes on from
         self.reference = None  # the rule-based defence on the same games (reference_eval)
         self.device = torch.device(cfg.trainer.device)
+        try:
+            self.precision = resolve_precision(str(cfg.trainer.precision), self.device)
+        except ValueError as e:
+            raise RecipeError(f"recipe {cfg.recipe!r}: {e}") from None
+        # the config written beside the run says what ran (float32 where bfloat16 fell back)
+        cfg.trainer.precision = str(self.precision).removeprefix("torch.")
         self.env = make_env(cfg, int(cfg.env.num_envs), seed=int(cfg.seed))
         self.info = env_info(self.env)
         self.outcomes = outcome_keys(self.env)  # the episode outcomes this env reports
@@ -103,7 +111,13 @@ class Trainer:
             cfg.trainer.buffer_size, cfg.trainer.batch_size, steps_per_batch, info["n_agents"],
             store_acting=self.learner.store_acting, extra_keys=self.learner.replay_keys,
             n_step=cfg.trainer.n_step, gamma=cfg.trainer.gamma,
-            keep_one_step=self.learner.needs_one_step, device=self.device)
+            keep_one_step=self.learner.needs_one_step, device=self.device,
+            obs_dtype=OBS_DTYPES[cfg.trainer.replay_obs_dtype])
+        # before the replay's first write allocates its rings
+        frame = self.env.fake_tensordict().reshape(-1)[0]
+        check_fits(cfg, self.buffer.bytes_at_capacity(frame, self.learner.obs_feature_bytes),
+                   parameter_bytes(self.learner) + parameter_bytes(self.actor),
+                   available_bytes(self.device))
         self.learner.attach_replay(self.buffer)
         self.noise = self._exploration_noise(info)
         labeler = [self.learner.labeler] if self.learner.labeler is not None else []
@@ -135,7 +149,8 @@ class Trainer:
 
     # -- one gradient update ------------------------------------------------------------------
     def update(self, td=None) -> dict:
-        out = self.learner.update(self.buffer.sample() if td is None else td)
+        with update_precision(self.precision, self.device):
+            out = self.learner.update(self.buffer.sample() if td is None else td)
         self.updates += 1
         return out
 

@@ -91,6 +91,8 @@ trainer:
                              # games per environment: captures and ends are in the buffer)
   batch_size: 256
   buffer_size: 100000
+  replay_obs_dtype: float32  # float32 | float16: the replay's stored observations (returned as
+                             # float32; float16 halves the replay, emfac/replay.py)
   gamma: 0.99
   n_step: 1                  # n-step returns (emfac/replay.py): the window stops at each
                              # agent's own done; 1 is TD(0), the paper's
@@ -101,6 +103,10 @@ trainer:
   max_wall_time_s: null      # stop (evaluate, checkpoint, summarise) after this much training time
   num_threads: null          # torch.set_num_threads; null leaves the default
   device: cpu                # where the games, the replay and the networks live (cuda: one GPU)
+  precision: float32         # the gradient update's matmuls: float32 | bfloat16 (autocast; weights,
+                             # optimiser state, losses and output layers stay float32;
+                             # emfac/precision.py); bfloat16 falls back to float32 with one line
+                             # on a machine without native bfloat16 matmuls
   progress: true
 
 eval:

@@ -144,7 +144,7 @@ def test_frozen_attention_stored_in_the_replay_gives_the_same_losses(algo):
     torch.testing.assert_close(m.actor_loss(td)[0],
                                m.actor_loss(td.exclude(WEIGHTS, ("next", *WEIGHTS)))[0])
     feature = tr.buffer.features[WEIGHTS]
-    feature.fill(tr.buffer.frames, torch.arange(tr.buffer.obs_written))  # every frame stored
+    feature.fill(tr.buffer._read, torch.arange(tr.buffer.obs_written))  # every frame stored
     c, calls = tr.learner.components, []
     scores = c.attention.scores
     c.attention.scores = lambda obs: (calls.append(obs), scores(obs))[1]

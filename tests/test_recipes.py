@@ -9,7 +9,7 @@ from emfac.cli import main
 from emfac.recipes import RecipeError, compose, list_recipes
 
 ALGOS = ["rule_based", "iddpg", "itd3", "maddpg", "matd3"]
-SCALES = [2, 5, 10, 20, 30, 50]
+SCALES = [2, 5, 10, 20, 30, 50, 100]
 
 
 @pytest.mark.parametrize("algo", ALGOS)

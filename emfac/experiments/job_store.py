@@ -65,6 +65,7 @@ def _training_config(recipe: str, overrides: tuple) -> dict:
 ADDED_KEYS: dict[str, object] = {
     "env.kwargs.reward_proximity": 0.0, "env.kwargs.proximity_margin": 2.0,
     "trainer.n_step": 1, "algo.exploration_noise_by_control": None,
+    "trainer.precision": "float32", "trainer.replay_obs_dtype": "float32",
 }
 
 

@@ -75,6 +75,7 @@ class Learner(nn.Module):
     replay_keys: tuple = ()
     metric_keys: tuple = ()
     needs_one_step: bool = False
+    obs_feature_bytes: int = 0  # float32 bytes per stored observation it asks the replay for
 
     def __init__(self, info: dict, cfg):
         super().__init__()

@@ -52,6 +52,9 @@ class EMFACLearner(OffPolicyLearner):
         self.metric_keys = RepresentationLoss.metric_keys if aux else ()
         # the representation models one step of the game, whatever the critic's n-step target
         self.needs_one_step = self.representation is not None and int(cfg.trainer.n_step) > 1
+        n = int(info["n_agents"])
+        if components.uses_attention and components.options["cache_frozen_attention"]:
+            self.obs_feature_bytes = 4 * n * (n - 1)  # the frozen top-k weights (WEIGHTS)
 
     def check_aux_losses(self, cfg) -> None:
         aux = list(cfg.algo.aux_losses)

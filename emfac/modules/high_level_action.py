@@ -60,6 +60,7 @@ from emfac.modules.neighbourhood import (
     others_index,
     types_from_obs,
 )
+from emfac.precision import Float32Output
 
 
 def make_mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (128, 128),
@@ -67,7 +68,8 @@ def make_mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (128, 128),
     dims = [in_dim, *hidden, out_dim]
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(itertools.pairwise(dims)):
-        layers.append(nn.Linear(a, b))
+        # the output layer stays float32 under autocast (emfac.precision)
+        layers.append(Float32Output(a, b) if i == len(dims) - 2 else nn.Linear(a, b))
         if i < len(dims) - 2:
             layers.append(activation())
     return nn.Sequential(*layers)

@@ -16,16 +16,23 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from emfac.precision import float32_under_autocast
+
 ACTIVATIONS = {"relu": lambda: nn.ReLU(inplace=True), "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
 
 
 class PerAgentLinear(nn.Module):
     """``n_stacks`` independent linear maps: weight ``(n_stacks, in, out)``, bias
-    ``(n_stacks, 1, out)``; ``(n_stacks, M, in)`` -> ``(n_stacks, M, out)``."""
+    ``(n_stacks, 1, out)``; ``(n_stacks, M, in)`` -> ``(n_stacks, M, out)``.
 
-    def __init__(self, n_agents: int, in_features: int, out_features: int):
+    ``float32_output``: the layer stays float32 under autocast (a network's output layer,
+    ``emfac.precision``)."""
+
+    def __init__(self, n_agents: int, in_features: int, out_features: int,
+                 float32_output: bool = False):
         super().__init__()
         self.n_agents, self.in_features, self.out_features = n_agents, in_features, out_features
+        self.float32_output = bool(float32_output)
         self.weight = nn.Parameter(torch.empty(n_agents, in_features, out_features))
         self.bias = nn.Parameter(torch.empty(n_agents, 1, out_features))
         self.reset_parameters()
@@ -45,6 +52,11 @@ class PerAgentLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (n, M, in) agent-major
+        if self.float32_output:
+            return float32_under_autocast(self._map, x)
+        return self._map(x)
+
+    def _map(self, x: torch.Tensor) -> torch.Tensor:
         return torch.baddbmm(self.bias, x, self.weight)
 
 
@@ -135,7 +147,7 @@ class PerAgentMLP(nn.Module):
             layers.append(PerAgentLayerNorm(stacks, width))
         linears = []
         for i, (a, b) in enumerate(itertools.pairwise(dims)):
-            linears.append(PerAgentLinear(stacks, a, b))
+            linears.append(PerAgentLinear(stacks, a, b, float32_output=i == len(dims) - 2))
             layers.append(linears[-1])
             if i < len(dims) - 2:
                 layers.append(act())

@@ -1,0 +1,8 @@
+# 100 defenders against 100 attackers (beyond the paper's 50).
+env:
+  n_defenders: 100
+  num_envs: 8    # parallel games: each frame is already 100 agents' rows
+trainer:
+  total_frames: 1000000
+  replay_obs_dtype: float16  # 1e5 frames of 100 agents: 18.3 GB in float32, 9.2 GB in float16
+                             # (docs/trainer.md, the memory check)
