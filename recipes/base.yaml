@@ -65,6 +65,9 @@ algo:
     encoder_hidden: [128, 128]     # E_a
     decoder_hidden: [128, 128]     # D_s and D_R
     attention_hidden: [32]         # f_att's scorer: runs on n (n-1) pairs per sample
+    pair_kernels: eager            # eager | fused: f_att's n (n-1) pairs in compiled kernels and
+                                   # the neighbours' means as one matrix product (the same sums
+                                   # in another order; needs a C++ compiler; docs/performance.md)
     decoder_own_action: false      # D_s also sees the own high-level action (not in the paper)
     critic_own_action: raw         # the own action in the critic input: raw (a_i itself; the
                                    # neighbours stay embedded) | high_level (a_hat_i); paper:

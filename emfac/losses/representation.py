@@ -93,7 +93,8 @@ class RepresentationLoss(nn.Module):
         """Eq. L1: Huber(D_s(mean_{j in N(i)} E_a(a_j, type_j), s_i), s'_i), mean over i, dims."""
         c = self.components
         a_hat = c.encoder.encode(action, c.types(obs))
-        ma = mean_over_neighbours(a_hat, None, c.neighbourhood.mask(obs))
+        ma = mean_over_neighbours(a_hat, None, c.neighbourhood.mask(obs),
+                                  by_matrix=c.fused_pairs)
         own = a_hat if c.state_decoder.own_action_dim else None
         pred = c.state_decoder.decode(ma, obs, own)
         return F.huber_loss(pred, next_obs, delta=self.huber_delta)

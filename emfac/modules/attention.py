@@ -35,6 +35,7 @@ from emfac.modules.high_level_action import (
     make_mlp,
     n_kept,
 )
+from emfac.modules.pair_scores import pair_scores
 
 _KEYS = GroupKeys(DEFAULT_GROUP)
 SCORES = _KEYS.attention_scores
@@ -80,6 +81,8 @@ class AgentAttention(TensorDictModuleBase):
             the group whose keys are the defaults.
         obs_dim: o.
         hidden: the scorer MLP's hidden sizes.
+        compiled: score the pairs with fused compiled kernels
+            (:func:`~emfac.modules.pair_scores.pair_scores`; one hidden layer only).
         in_keys: ``[observation]`` (+ the neighbourhood's ``mask_key`` when it has one);
             out_keys: ``[attention_scores, neighbour_mask]`` (the mask as bool
             ``(*B, n, n-1)`` in the blocks' order, whatever the neighbourhood's mode).
@@ -100,8 +103,13 @@ class AgentAttention(TensorDictModuleBase):
     """
 
     def __init__(self, neighbourhood: Neighbourhood, obs_dim: int,
-                 hidden: Sequence[int] = (32,), in_keys=None, out_keys=None):
+                 hidden: Sequence[int] = (32,), in_keys=None, out_keys=None,
+                 compiled: bool = False):
         super().__init__()
+        if compiled and len(hidden) != 1:
+            raise ValueError(f"a compiled f_att scorer has one hidden layer, not {list(hidden)} "
+                             f"(algo.emfac.attention_hidden under algo.emfac.pair_kernels=fused)")
+        self.compiled = bool(compiled)
         k = neighbourhood.keys
         self.in_keys = list(in_keys or (k.observation,))
         if neighbourhood.mask_key is not None and neighbourhood.mask_key not in self.in_keys:
@@ -127,6 +135,9 @@ class AgentAttention(TensorDictModuleBase):
         first = self.scorer[0]
         w_t, w_u = first.weight[:, :w], first.weight[:, w:]
         own = torch.nn.functional.linear(self.nb.own(obs), w_u, first.bias)  # (*B, n, H)
+        if self.compiled:
+            last = self.scorer[-1]
+            return pair_scores(blk, own, w_t, last.weight[0], last.bias)
         # one linear map over all n (n-1) pairs, then the own part added in place. linear
         # takes the blocks as the strided slice of the observation they are; a reshape to
         # (pairs, w) before ``@`` costs a copy and a backward twice as slow (docs/performance.md)

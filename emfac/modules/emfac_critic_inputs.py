@@ -38,6 +38,7 @@ With ``detach_mean_action`` (default), ma_i carries no gradient to the neighbour
 """
 from __future__ import annotations
 
+import sys
 from functools import partial
 
 import torch
@@ -62,6 +63,7 @@ from emfac.modules.high_level_action import (
     others_index,
     types_from_obs,
 )
+from emfac.modules.pair_scores import compiler_available
 from emfac.recipes import base_defaults
 
 
@@ -110,7 +112,15 @@ class EMFACComponents(nn.Module):
                                               type_encoding=o["type_encoding"])
         self.state_decoder = StateDecoder(obs_dim, h, o["decoder_hidden"],
                                           own_action_dim=h if o["decoder_own_action"] else 0)
-        self.attention = AgentAttention(self.neighbourhood, obs_dim, o["attention_hidden"])
+        # fused: the pairs' work in fewer, larger kernels (the same sums in another order)
+        self.fused_pairs = _choice(o, "pair_kernels", ("eager", "fused")) == "fused"
+        if self.fused_pairs and not compiler_available():
+            print("emfac: note: algo.emfac.pair_kernels=fused needs a C++ compiler (g++ or "
+                  "clang++) for torch.compile; none found, running the pairs eager",
+                  file=sys.stderr)
+            self.fused_pairs = False
+        self.attention = AgentAttention(self.neighbourhood, obs_dim, o["attention_hidden"],
+                                        compiled=self.fused_pairs)
         self.reward_decoder = RewardDecoder(obs_dim, action_dim, o["decoder_hidden"])
         self.raw_own_action = _choice(o, "critic_own_action", ("raw", "high_level")) == "raw"
         self.mean_action = _choice(o, "critic_mean_action", ("embedded", "none")) == "embedded"

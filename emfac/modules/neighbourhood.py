@@ -277,9 +277,17 @@ class Neighbourhood:
                 f"other_dim={self.other_dim}, {how}, group={self.group!r})")
 
 
+def mixing_matrix(row: torch.Tensor) -> torch.Tensor:
+    """``(*B, n, n-1)`` weights in the others' block order -> ``(*B, n, n)`` by agent, 0 on
+    the diagonal: ``mixing_matrix(w) @ v`` is ``sum_k w_ik v_{others(i, k)}``."""
+    n = row.shape[-2]
+    mix = row.new_zeros(*row.shape[:-1], n)
+    return mix.scatter_(-1, others_index(n, row.device).expand(*row.shape), row)
+
+
 def mean_over_neighbours(values: torch.Tensor, weights: torch.Tensor | None = None,
                          mask: torch.Tensor | None = None,
-                         divide_by_count: bool = False) -> torch.Tensor:
+                         divide_by_count: bool = False, by_matrix: bool = False) -> torch.Tensor:
     """Mean of the neighbours' rows, ``(*B, n, h)`` -> ``(*B, n, h)``, no loop over agents.
 
     * ``weights is None``: the plain mean (1/N_i) sum_{j in N(i)} v_j over the neighbours
@@ -287,8 +295,21 @@ def mean_over_neighbours(values: torch.Tensor, weights: torch.Tensor | None = No
     * ``weights`` ``(*B, n, n-1)`` (e.g. the top-k softmax weights, which sum to 1 over the
       kept agents): sum_j w_ij v_j, already a weighted mean. ``divide_by_count=True`` also
       divides by N_i (the paper's Eq. for the attention-weighted mean read literally).
+
+    ``by_matrix``: the same sums as one product with :func:`mixing_matrix` of the weights (in
+    another order: equal to float rounding), cheaper at large n.
     """
     n = values.shape[-2]
+    if by_matrix:  # one (n, n) product per sample instead of (n, n-1, h) gathered rows
+        if mask is None:
+            mask = torch.ones(*values.shape[:-1], n - 1, dtype=torch.bool,
+                              device=values.device)
+        count = mask.sum(-1, keepdim=True).clamp(min=1).to(values.dtype)
+        if weights is None:
+            row = mask.to(values.dtype) / count
+        else:
+            row = weights / count if divide_by_count else weights
+        return mixing_matrix(row.to(values.dtype)) @ values
     others = gather_others(values, n)  # (*B, n, n-1, h)
     if mask is None:
         mask = torch.ones(others.shape[:-1], dtype=torch.bool, device=values.device)

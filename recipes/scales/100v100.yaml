@@ -6,3 +6,7 @@ trainer:
   total_frames: 1000000
   replay_obs_dtype: float16  # 1e5 frames of 100 agents: 18.3 GB in float32, 9.2 GB in float16
                              # (docs/trainer.md, the memory check)
+algo:
+  emfac:
+    pair_kernels: fused  # f_att's n (n-1) pairs in compiled kernels: the same sums, 1.5-2x
+                         # cheaper updates from here on (docs/performance.md)

@@ -4,3 +4,7 @@ env:
   num_envs: 16   # parallel games: more games make a frame cheaper (docs/trainer.md)
 trainer:
   total_frames: 1000000
+algo:
+  emfac:
+    pair_kernels: fused  # f_att's n (n-1) pairs in compiled kernels: the same sums, 1.5-2x
+                         # cheaper updates from here on (docs/performance.md)
