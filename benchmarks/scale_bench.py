@@ -1,0 +1,287 @@
+"""What one update and one frame cost against the number of agents: the cost model.
+
+    .venv/bin/python -m benchmarks.scale_bench [--scales 5 10 20 30 50 100]
+        [--cases itd3 mtmfac emfac emfac_frozen] [--precision float32 bfloat16]
+        [--pairs 20 50 100] [--updates 6] [--record results/bench/scale.json]
+        [--write-docs]
+
+For each scale and case, at one thread: the FLOPs of one gradient update (counted by
+``torch.utils.flop_counter.FlopCounterMode``: the matrix products, which are nearly all of
+the arithmetic), the milliseconds per update (the median of ``--updates`` updates on drawn
+minibatches), the share of this core's matmul peak at the update's precision (the peak
+measured in this process on a 5120x256x256 product, the shape of a 20v20 minibatch through a
+hidden layer), the frames collected per second by the exploring actor, the replay's bytes per
+frame and the run's peak memory (the replay at capacity, four copies of the parameters and
+the update's saved activations, measured with ``torch.autograd.graph.saved_tensors_hooks``).
+
+bfloat16 rows are timed only where the core multiplies bfloat16 natively
+(``emfac.precision.native_bfloat16``): elsewhere torch emulates it, and the peak line says how
+much slower. ``emfac`` is EMFAC while E_a and f_att train; ``emfac_frozen`` after they freeze
+(``algo.emfac.freeze_after=0``). Each case runs its recipe as it is (the scale files from 30
+per side on set ``algo.emfac.pair_kernels=fused``).
+
+``--pairs`` adds the side-by-side ratio of EMFAC's update with f_att's pairs eager and fused
+(``algo.emfac.pair_kernels``), training and frozen, timed in alternation
+(``benchmarks.algo_bench.interleaved_updates_per_s``). ``--record`` writes every number with
+the machine that gave it; ``--write-docs`` draws the ``<!-- bench:scale -->`` block of
+docs/performance.md and docs/figures/cost_vs_n.png from that record.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from emfac.memory import fmt_bytes, parameter_bytes
+from emfac.precision import native_bfloat16, update_precision
+from emfac.recipes import compose
+from emfac.trainer import Trainer
+
+from .algo_bench import interleaved_updates_per_s
+from .train_bench import collector_fps
+
+ROOT = Path(__file__).resolve().parent.parent
+RECORD = ROOT / "results" / "bench" / "scale.json"
+FIGURE = ROOT / "docs" / "figures" / "cost_vs_n.png"
+
+CASES = {
+    "itd3": ("itd3", []),
+    "mtmfac": ("mtmfac", []),
+    "emfac": ("emfac", []),
+    "emfac_frozen": ("emfac", ["algo.emfac.freeze_after=0"]),
+}
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def matmul_peak(dtype: torch.dtype, shape=(5120, 256, 256), repeats: int = 15,
+                per_repeat: int = 3) -> float:
+    """GFLOP/s of the ``(m, k) @ (k, n)`` product at ``dtype``: the best of ``repeats``
+    timings of ``per_repeat`` products (the best, as the load of a shared core only slows)."""
+    m, k, n = shape
+    a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
+    a @ b
+    best = math.inf
+    for _ in range(repeats if dtype == torch.float32 else 3):
+        t = time.perf_counter()
+        for _ in range(per_repeat):
+            a @ b
+        best = min(best, (time.perf_counter() - t) / per_repeat)
+    return 2 * m * k * n / best / 1e9
+
+
+def saved_activation_bytes(fn) -> int:
+    """Bytes of the distinct tensors autograd saves while ``fn()`` runs (its peak, less the
+    transient buffers)."""
+    seen: dict = {}
+
+    def pack(t):
+        if t.device.type == "cpu" and t.numel():
+            key = (t.untyped_storage().data_ptr(), t.dtype)
+            seen[key] = max(seen.get(key, 0), t.untyped_storage().nbytes())
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        fn()
+    return sum(seen.values())
+
+
+def filled_trainer(recipe: str, extra: list[str]) -> Trainer:
+    cfg = compose(recipe, ["trainer.progress=false", "trainer.num_threads=1", *extra])
+    tr = Trainer(cfg)
+    steps = max(8, math.ceil(2 * int(cfg.trainer.batch_size) / int(cfg.env.num_envs)))
+    with torch.no_grad():
+        tr.buffer.extend(tr.env.rollout(steps, tr.explore, break_when_any_done=False))
+    return tr
+
+
+def measure(n: int, case: str, dtype: torch.dtype, updates: int, peak: float) -> dict:
+    algo, extra = CASES[case]
+    tr = filled_trainer(f"{algo}_{n}v{n}", extra)
+    tr.precision = dtype  # the trainer's fallback line aside: the benchmark says which it ran
+    batches = tr.buffer.sample_many(updates + 4)
+    for b in batches[:2]:  # warm-up (the delayed actor step falls on every other update)
+        tr.update(b)
+    with FlopCounterMode(display=False) as counter:
+        tr.update(batches[2])
+        tr.update(batches[3])
+    flops = counter.get_total_flops() / 2
+    times = []
+    for b in batches[4:]:
+        t = time.perf_counter()
+        tr.update(b)
+        times.append(time.perf_counter() - t)
+    ms = 1e3 * statistics.median(times)
+    with update_precision(dtype, tr.device):
+        act = saved_activation_bytes(lambda: tr.learner.update(batches[0]))
+    frame = tr.env.fake_tensordict().reshape(-1)[0]
+    replay = tr.buffer.bytes_at_capacity(frame, tr.learner.obs_feature_bytes)
+    nets = parameter_bytes(tr.learner) + parameter_bytes(tr.actor)
+    row = {"n": n, "case": case, "precision": str(dtype).removeprefix("torch."),
+           "gflop": flops / 1e9, "ms": ms, "peak_share": flops / (ms / 1e3) / (peak * 1e9),
+           "fps": collector_fps(tr, batches=1),
+           "replay_bytes_per_frame": replay / int(tr.cfg.trainer.buffer_size),
+           "peak_bytes": replay + nets + act, "activation_bytes": act}
+    return row
+
+
+def figure(rows: list[dict], path: str) -> None:
+    """ms per update and a run's peak memory against n, one line per case, log-log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_ms, ax_mem) = plt.subplots(1, 2, figsize=(10, 4))
+    for key in dict.fromkeys((r["case"], r["precision"]) for r in rows):
+        rs = [r for r in rows if (r["case"], r["precision"]) == key]
+        label = key[0] + ("" if key[1] == "float32" else f" ({key[1]})")
+        ax_ms.plot([r["n"] for r in rs], [r["ms"] for r in rs], "o-", label=label)
+        ax_mem.plot([r["n"] for r in rs], [r["peak_bytes"] / 1e9 for r in rs], "o-", label=label)
+    for ax, ylabel in ((ax_ms, "ms per update (1 thread)"),
+                       (ax_mem, "peak memory of a run, GB (replay 1e5 frames)")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("defenders per side")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+    ax_ms.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def pair_kernel_ratios(scales=(20, 50, 100), rounds: int = 4) -> list[dict]:
+    """EMFAC's update with the pairs eager beside fused, training and frozen, in alternation."""
+    rows = []
+    for n in scales:
+        for case in ("emfac", "emfac_frozen"):
+            _, extra = CASES[case]
+            trainers = [filled_trainer(f"emfac_{n}v{n}", [*extra, f"algo.emfac.pair_kernels={k}"])
+                        for k in ("eager", "fused")]
+            torch.set_num_threads(1)
+            for tr in trainers:  # the first call of a shape compiles: not timed
+                tr.update()
+            eager, fused = (1e3 / u for u in interleaved_updates_per_s(trainers, rounds, 3))
+            rows.append({"n": n, "case": case, "eager_ms": eager, "fused_ms": fused,
+                         "speedup": eager / fused})
+            print(f"{n:>4} {case:<13} pairs eager {eager:8.1f} ms, fused {fused:8.1f} ms: "
+                  f"{eager / fused:.2f}x", flush=True)
+    return rows
+
+
+def machine() -> dict:
+    from emfac.experiments.job_store import provenance
+
+    info = provenance()
+    info["capability"] = torch.backends.cpu.get_cpu_capability()
+    info["native_bfloat16"] = native_bfloat16(torch.device("cpu"))
+    return info
+
+
+def docs_block(record: dict) -> str:
+    """The ``bench:scale`` block of docs/performance.md from a record."""
+    m, peaks = record["machine"], record["peak_gflops"]
+    lines = [
+        (f"`{record.get('command', 'python -m benchmarks.scale_bench')}`, one thread, {m['cpu']} ({m['capability']}), torch {m['torch']}, commit "
+        f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}. Matmul peak "
+        f"(5120x256x256): {peaks['float32']:.0f} GFLOP/s float32, {peaks['bfloat16']:.1f} "
+        f"bfloat16 ({'native' if m['native_bfloat16'] else 'emulated: no AVX512-BF16 or AMX'})."),
+        "",
+        ("| n | case | precision | GFLOP / update | ms / update | share of peak | frames/s "
+        "| replay kB / frame | peak memory |"),
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in record["rows"]:
+        lines.append(f"| {r['n']} | {r['case']} | {r['precision']} | {r['gflop']:.2f} | "
+                     f"{r['ms']:.0f} | {r['peak_share']:.2f} | {r['fps']:.0f} | "
+                     f"{r['replay_bytes_per_frame'] / 1e3:.1f} | {fmt_bytes(r['peak_bytes'])} |")
+    if record.get("pairs"):
+        lines += ["", ("f_att's pairs eager against fused (`algo.emfac.pair_kernels`), EMFAC's "
+                  "whole update, timed in alternation:"), "",
+                  "| n | case | eager ms | fused ms | speed-up |", "|---|---|---|---|---|"]
+        for r in record["pairs"]:
+            lines.append(f"| {r['n']} | {r['case']} | {r['eager_ms']:.0f} | "
+                         f"{r['fused_ms']:.0f} | {r['speedup']:.2f}x |")
+    return "\n".join(lines) + "\n"
+
+
+def write_docs(record: dict, path: Path = ROOT / "docs" / "performance.md") -> None:
+    from emfac.experiments.store_reading import fill_blocks
+
+    doc = path.read_text()
+    if "<!-- bench:scale -->" not in doc:
+        raise SystemExit(f"{path} has no <!-- bench:scale --> block")
+    path.write_text(fill_blocks(doc, {"scale": docs_block(record)}, prefix="bench",
+                                keep_others=True))
+    figure(record["rows"], str(FIGURE))
+
+
+def run(scales=(5, 10, 20, 30, 50, 100), cases=tuple(CASES), precisions=("float32",),
+        updates: int = 6, pairs=(), record_path=None, docs: bool = False,
+        command: str = "python -m benchmarks.scale_bench") -> dict:
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # one storage line per trainer
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    peaks = {p: matmul_peak(DTYPES[p]) for p in ("float32", "bfloat16")}
+    native = native_bfloat16(torch.device("cpu"))
+    print(f"\nCost against n, one thread; matmul peak {peaks['float32']:.0f} GFLOP/s float32, "
+          f"{peaks['bfloat16']:.0f} bfloat16 ({'native' if native else 'emulated'})")
+    print(f"{'n':>4} {'case':<13} {'prec':<8} {'GFLOP':>7} {'ms/upd':>8} {'peak':>5} "
+          f"{'frames/s':>9} {'kB/frame':>9} {'peak mem':>9}")
+    rows = []
+    for n in scales:
+        for case in cases:
+            for p in precisions:
+                if p == "bfloat16" and not native:
+                    continue
+                r = measure(n, case, DTYPES[p], updates, peaks[p])
+                rows.append(r)
+                print(f"{n:>4} {case:<13} {r['precision']:<8} {r['gflop']:>7.2f} "
+                      f"{r['ms']:>8.1f} {r['peak_share']:>5.2f} {r['fps']:>9.0f} "
+                      f"{r['replay_bytes_per_frame'] / 1e3:>9.1f} "
+                      f"{fmt_bytes(r['peak_bytes']):>9}", flush=True)
+    if "bfloat16" in precisions and not native:
+        print(f"(bfloat16 not timed: this core has no native bfloat16 matmuls, where the peak "
+              f"is {peaks['float32'] / peaks['bfloat16']:.0f}x below float32's)")
+    pair_rows = pair_kernel_ratios(pairs) if pairs else []
+    torch.set_num_threads(threads)
+    record = {"command": command, "rows": rows, "pairs": pair_rows, "peak_gflops": peaks,
+              "machine": machine()}
+    if record_path:
+        from emfac.run_files import atomic_write
+
+        Path(record_path).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(Path(record_path), json.dumps(record, indent=1) + "\n")
+    if docs:
+        write_docs(record)
+    return record
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scales", type=int, nargs="+", default=[5, 10, 20, 30, 50, 100])
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    p.add_argument("--precision", nargs="+", default=["float32", "bfloat16"],
+                   choices=list(DTYPES))
+    p.add_argument("--pairs", type=int, nargs="*", default=[],
+                   help="scales of the eager-against-fused pairs ratio (none by default)")
+    p.add_argument("--updates", type=int, default=6)
+    p.add_argument("--record", type=Path, default=None, help=f"write the numbers here ({RECORD})")
+    p.add_argument("--write-docs", action="store_true",
+                   help="draw the docs block and figure from this run's record")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    a = p.parse_args(argv)
+    command = " ".join(["python -m benchmarks.scale_bench", *argv])
+    return run(a.scales, a.cases, a.precision, a.updates, a.pairs, a.record, a.write_docs,
+               command)
+
+
+if __name__ == "__main__":
+    main()
