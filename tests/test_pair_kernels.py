@@ -94,3 +94,17 @@ def test_fused_pairs_without_a_compiler_say_so_and_run_eager(monkeypatch, capsys
     assert "needs a C++ compiler" in err and "running the pairs eager" in err
     assert not tr.learner.components.attention.compiled
     assert not tr.learner.components.fused_pairs
+
+
+def test_under_a_flop_counter_the_fused_scores_run_eager_and_are_counted():
+    """A Python dispatch mode cannot enter compiled code: the same scores, in the eager form."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    torch.manual_seed(0)
+    att = AgentAttention(Neighbourhood(5), 11 + 12 + 3, hidden=[16], compiled=True)
+    obs = torch.randn(8, 5, 11 + 12 + 3)
+    plain = att.scores(obs)
+    with FlopCounterMode(display=False) as counter:
+        counted = att.scores(obs)
+    assert torch.allclose(plain, counted, atol=1e-6)
+    assert counter.get_total_flops() >= 2 * 8 * 5 * 4 * 3 * 16  # the pairs' first layer

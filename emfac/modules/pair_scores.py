@@ -33,6 +33,7 @@ import os
 import shutil
 
 import torch
+from torch.utils._python_dispatch import _get_current_dispatch_mode
 
 
 def compiler_available() -> bool:
@@ -120,6 +121,12 @@ def pair_scores(blocks: torch.Tensor, own: torch.Tensor, w_block: torch.Tensor,
     kind = blocks.device.type
     with torch.autocast(kind, enabled=False):
         args = [t.float() for t in (blocks, own, w_block, w_out, b_out)]
+        if _get_current_dispatch_mode() is not None:
+            # a Python dispatch mode (FlopCounterMode, a tracer) cannot enter compiled code:
+            # the same scores in the eager form, whose matmuls the mode then sees
+            blocks, own, w_block, w_out, b_out = args
+            h = torch.relu(own.unsqueeze(-2) + blocks @ w_block.T)
+            return h @ w_out + b_out
         return _PairScores.apply(*args)
 
 
