@@ -13,6 +13,7 @@ import emfac.modules.mean_field as mf
 from emfac.modules.critic_inputs import ACTION, OBS
 from emfac.modules.high_level_action import default_layout, others_index
 from emfac.recipes import compose
+from emfac.replay import ACTING_KEY
 from emfac.trainer import Trainer, resume_run, start_run
 
 torch.set_num_threads(1)
@@ -142,6 +143,43 @@ def test_torchrl_multiagent_mlp_shares_as_the_recipe_says(shared):
     assert torch.allclose(same[:, 0], same[:, 1]) == shared
     with pytest.raises(ValueError, match="type_input=onehot"):
         make_mlp("multiagent_mlp", 3, 6, 2, hidden=(8,), type_index=5)
+
+
+@pytest.mark.parametrize("mask", [False, True])
+def test_sequential_step_averages_each_agent_over_its_live_rows(monkeypatch, mask):
+    """algo.mask_done_agents: agent k's Q term is the mean over the rows where agent k was
+    live (the replay's ACTING_KEY), hand-computed here on a constructed critic whose value is
+    a fixed number per row; without the mask, the mean over every row."""
+    trainer = _trainer("hatd3_2v2", ["algo.actor_update=sequential_fixed",
+                                     "algo.share_params=false", "algo.action_penalty=0",
+                                     f"algo.mask_done_agents={str(mask).lower()}"])
+    rule = trainer.learner.actor_update
+    td = _batch(trainer)
+    rows = torch.arange(td.shape[0], dtype=torch.float32)
+    live = torch.rand(td.shape[0], 2, 1, generator=torch.Generator().manual_seed(3)) > 0.4
+    td.set(ACTING_KEY, live)
+    monkeypatch.setattr(rule, "value_fn",
+                        lambda net, td_: lambda joint, k: rows + 0 * joint.sum((-2, -1)))
+    monkeypatch.setattr(rule.optimizer, "step", lambda **kw: None)
+    per_agent = [(rows * live[:, k, 0]).sum() / live[:, k, 0].sum() if mask else rows.mean()
+                 for k in range(2)]
+    assert rule(td).item() == pytest.approx(-torch.stack(per_agent).mean().item(), rel=1e-6)
+
+
+def test_a_defender_done_on_every_row_is_left_where_it_is():
+    """With the mask, an agent that was done on every sampled row has no Q term, so (with no
+    penalty) its actor slice does not move; the other agent's does."""
+    trainer = _trainer("hatd3_2v2", ["algo.share_params=false", "algo.action_penalty=0",
+                                     "algo.mask_done_agents=true"])
+    td = _batch(trainer)
+    live = torch.ones(td.shape[0], 2, 1, dtype=torch.bool)
+    live[:, 0] = False
+    td.set(ACTING_KEY, live)
+    before = [p.detach().clone() for p in trainer.learner.loss.actor_params]
+    trainer.learner.actor_update(td)
+    after = trainer.learner.loss.actor_params
+    assert all(torch.equal(b[0], a[0]) for b, a in zip(before, after, strict=True))
+    assert any(not torch.equal(b[1], a[1]) for b, a in zip(before, after, strict=True))
 
 
 def test_agent_step_changes_only_that_agent(monkeypatch):

@@ -31,7 +31,8 @@ class HALearner(OffPolicyLearner):
         self.actor_update = SequentialActorUpdate(
             actor, self.loss, self.info["n_agents"], float(cfg.trainer.actor_lr),
             action_penalty=float(cfg.algo.action_penalty), max_grad_norm=self.max_grad_norm,
-            fixed_order=cfg.algo.actor_update == "sequential_fixed")
+            fixed_order=cfg.algo.actor_update == "sequential_fixed",
+            mask_done_agents=bool(cfg.algo.mask_done_agents))
         return self.actor_update.optimizer
 
     def actor_step(self, td):

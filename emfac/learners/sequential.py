@@ -42,8 +42,10 @@ from torch import nn
 
 from emfac.learners.base import clip_gradients, make_optimizer
 from emfac.learners.team_critic import TeamHead
+from emfac.losses import action_penalty
 from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
 from emfac.modules.mlp import PerAgentLayerNorm, PerAgentLinear, PerAgentMLP
+from emfac.replay import ACTING_KEY
 
 
 # -- slice-wise Adam ----------------------------------------------------------------------
@@ -144,10 +146,15 @@ class SequentialActorUpdate:
             ``actor_params``).
         n_agents: n.
         lr: the actors' learning rate.
-        action_penalty: ``algo.action_penalty`` (as :func:`emfac.losses.action_penalty`).
+        action_penalty: ``algo.action_penalty``, the coefficient of
+            :func:`emfac.losses.action_penalty` on agent k's action.
         max_grad_norm: the gradient clip, or ``None``.
         fixed_order: ``True``: agents 0..n-1 every time; ``False``: ``torch.randperm`` (the
             global torch RNG, so checkpoint/resume reproduces the order) at every update.
+        mask_done_agents: ``algo.mask_done_agents``: agent k's Q term is the mean over the
+            rows where agent k was live when it acted (the replay's ``ACTING_KEY``), as the
+            joint step's loss mask and HARL's ``use_policy_active_masks``; the penalty, as in
+            the joint step, is over every row.
 
     ``optimizer``: a :class:`SlicewiseAdam` over the stacked actors (one Adam per agent), or
     one Adam when the actor is shared. Critic used for agent k: the first (Q1) of TD3's twin
@@ -158,8 +165,9 @@ class SequentialActorUpdate:
     """
 
     def __init__(self, actor, loss, n_agents: int, lr: float, action_penalty: float = 0.0,
-                 max_grad_norm=None, fixed_order: bool = False):
+                 max_grad_norm=None, fixed_order: bool = False, mask_done_agents: bool = False):
         self.actor, self.loss = actor, loss
+        self.mask_done_agents = bool(mask_done_agents)
         self.fixed_order = bool(fixed_order)
         self.n = int(n_agents)
         self.actor_mlp = _actor_mlp(actor)
@@ -243,8 +251,17 @@ class SequentialActorUpdate:
             return q
         return lambda joint, k: self.agent_value(net, td, joint, k)
 
+    @staticmethod
+    def _mean(q: torch.Tensor, live, k: int) -> torch.Tensor:
+        """The mean of ``q`` ``(*B,)`` over all rows, or over agent k's live rows."""
+        if live is None:
+            return q.mean()
+        keep = live[..., k, 0]
+        return torch.where(keep, q, torch.zeros_like(q)).sum() / keep.sum().clamp_min(1)
+
     def __call__(self, td) -> torch.Tensor:
         obs = td.get(OBS)
+        live = td.get(ACTING_KEY) if self.mask_done_agents else None  # (*B, n, 1) bool
         order = self.order()
         self.last_order = order
         net, params = self._critic()
@@ -257,7 +274,7 @@ class SequentialActorUpdate:
                 a_k = self.agent_action(obs, k)  # grad through agent k's slice only
                 mixed = joint.clone()
                 mixed[..., k, :] = a_k
-                loss = -q(mixed, k).mean() + self.penalty * a_k.pow(2).mean()
+                loss = -self._mean(q(mixed, k), live, k) + action_penalty(a_k, self.penalty)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 clip_gradients(self.loss.actor_params, self.max_grad_norm)

@@ -69,14 +69,24 @@ def _params(module, name):
     return list(getattr(module, name).values(True, True))
 
 
-def action_penalty(loss, td, coef: float) -> torch.Tensor:
-    """``coef * mean(a^2)`` of the current actor's actions on ``td`` (Andrychowicz et al.,
-    2017, HER's ``action_l2``): keeps the tanh actor off its saturation, where its gradient
-    vanishes and the policy can no longer move back."""
+def action_penalty(actions: torch.Tensor, coef: float) -> torch.Tensor:
+    """``coef * mean(a^2)`` over every entry of ``actions`` (Andrychowicz et al., 2017, HER's
+    ``action_l2``): keeps the tanh actor off its saturation, where its gradient vanishes and
+    the policy can no longer move back. The joint actor step and HATD3's per-agent steps
+    (``emfac/learners/sequential.py``) both add this one.
+
+    >>> action_penalty(torch.tensor([[0.5, -1.0]]), 0.1)
+    tensor(0.0625)
+    """
+    return coef * actions.pow(2).mean()
+
+
+def current_actions(loss, td) -> torch.Tensor:
+    """The current actor's actions on ``td`` (with the loss's actor parameters)."""
     actor = loss.actor_network
     with loss.actor_network_params.to_module(actor, preserve_module_state=False):
         out = actor(td.select(*actor.in_keys, strict=False))
-    return coef * out.get(actor.out_keys[0]).pow(2).mean()
+    return out.get(actor.out_keys[0])
 
 
 def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg,
@@ -99,7 +109,7 @@ def offpolicy(loss, value_loss, actor_loss, critic_params: str, keys: dict, cfg,
 
     def actor_step_loss(td):
         out = actor_loss(td)[0]
-        return out + action_penalty(loss, td, coef) if coef > 0 else out
+        return out + action_penalty(current_actions(loss, td), coef) if coef > 0 else out
 
     return OffPolicyLoss(
         module=loss,
@@ -137,5 +147,5 @@ def ddpg_loss(actor, qvalue, action_spec, cfg) -> OffPolicyLoss:
     return offpolicy(loss, loss.loss_value, loss.loss_actor, "value_network_params", keys, cfg)
 
 
-__all__ = ["GROUP_KEYS", "OffPolicyLoss", "TwinCriticTD3Loss", "action_penalty", "ddpg_loss",
-           "offpolicy", "td3_loss"]
+__all__ = ["GROUP_KEYS", "OffPolicyLoss", "TwinCriticTD3Loss", "action_penalty",
+           "current_actions", "ddpg_loss", "offpolicy", "td3_loss"]
