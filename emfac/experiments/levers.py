@@ -60,6 +60,9 @@ LEVERS = {
     # an asymmetric critic: the own observation and action and the simulator's state (the
     # attackers' velocities among it); the actor reads what it read
     "asymmetric_critic": ("algo.critic_input=local_state",),
+    # the update's matmuls in bfloat16 (emfac/precision.py; weights, optimiser state, targets
+    # and losses stay float32): whether it learns as well as float32 does
+    "bfloat16": ("trainer.precision=bfloat16",),
 }
 # the budget's frames times this; length_x0.5 with updates_x2 gives twice the updates per
 # frame at the default's number of updates
