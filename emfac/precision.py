@@ -11,9 +11,9 @@ of 0.125.
 
 bfloat16 can pay only where the hardware multiplies it natively (a CPU with AVX512-BF16 or AMX,
 a GPU with bfloat16 tensor cores); elsewhere torch emulates it and the update is many times
-slower, so such a machine gets one line and runs float32. Native is not always faster: a Xeon
-with AVX512-BF16 but no AMX multiplies bfloat16 at about 0.6 times its float32 rate
-(docs/performance.md measures it).
+slower, so such a machine gets one line and runs float32. Native is not always faster: the
+ratio of the bfloat16 to the float32 matmul rate depends on the chip, and
+``benchmarks.scale_bench`` measures both peaks on the machine at hand (docs/performance.md).
 
 >>> resolve_precision("float32", torch.device("cpu"))
 torch.float32
