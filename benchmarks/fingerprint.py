@@ -42,6 +42,7 @@ CASES = [
     ("emfac_wo_att_s", "emfac_wo_att_s_5v5", ()),
     ("emfac_wo_att_as", "emfac_wo_att_as_5v5", ()),
     ("itd3_mask", "itd3_5v5", ("algo.mask_done_agents=true",)),
+    ("hatd3_mask", "hatd3_5v5", ("algo.mask_done_agents=true",)),
     ("dagger", "dagger_5v5", ()),
 ]
 

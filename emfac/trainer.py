@@ -68,7 +68,6 @@ class Trainer:
         torch.manual_seed(int(cfg.seed))
         self.frames = 0
         self.episodes = 0
-        self.updates = 0
         # updates of a collected batch that a stop cut short: the resumed run does them first,
         # so a run stopped and resumed makes as many updates as one that was not
         self.updates_owed = 0
@@ -150,9 +149,12 @@ class Trainer:
     # -- one gradient update ------------------------------------------------------------------
     def update(self, td=None) -> dict:
         with update_precision(self.precision, self.device):
-            out = self.learner.update(self.buffer.sample() if td is None else td)
-        self.updates += 1
-        return out
+            return self.learner.update(self.buffer.sample() if td is None else td)
+
+    @property
+    def updates(self) -> int:
+        """Gradient updates taken: the learner's count (saved with its state), 0 without one."""
+        return self.learner.updates if self.learn else 0
 
     # -- checkpoints ----------------------------------------------------------------------------
     @property
@@ -204,7 +206,7 @@ class Trainer:
                 f"(emfac eval, emfac export); to train further, train it again")
         self._last_is_good = path.name == "last.pt"
         self.frames, self.episodes = sd["frames"], sd["episodes"]
-        self.updates, self.rows, self.wall_time = sd["updates"], sd["rows"], sd["wall_time"]
+        self.rows, self.wall_time = sd["rows"], sd["wall_time"]
         self.updates_owed = int(sd.get("updates_owed", 0))  # checkpoints before the key: 0
         torch.set_rng_state(sd["torch_rng"])
         try:

@@ -28,8 +28,8 @@ algo:
   actor: mlp           # emfac.registry.ACTORS
   critic_input: local  # emfac.registry.CRITIC_INPUTS
   loss: td3            # emfac.registry.LOSSES
-  actor_update: simultaneous  # emfac.registry.ACTOR_UPDATES
-  aux_losses: []       # emfac.registry.AUX_LOSSES, run after every critic update
+  actor_update: simultaneous  # one of the learner's actor_updates (HATD3, HADDPG: sequential)
+  aux_losses: []       # checked by the learner (EMFAC: emfac_representation), run after every critic update
   mlp: per_agent       # per_agent (batched matmul) | multiagent_mlp (TorchRL MultiAgentMLP)
   hidden: [128, 128]
   activation: relu

@@ -1,4 +1,5 @@
-"""Actors: observation -> action in [-1, 1], one non-shared network per agent."""
+"""Actors: observation -> action in [-1, 1], a network per agent (one shared network with
+``algo.share_params``)."""
 from __future__ import annotations
 
 from tensordict.nn import TensorDictModule

@@ -56,8 +56,8 @@ class LocalObsAction(CriticInputBuilder):
 class GlobalStateJointAction(CriticInputBuilder):
     """Centralised critics (MADDPG, MATD3): every agent's critic sees s and (a_1..a_n).
 
-    The joint action is in agent index order; each agent's critic is its own network, so
-    no agent id is appended. When the actions carry gradient (the actor step), row i's
+    The joint action is in agent index order and the same for every agent, so a shared
+    critic network (``algo.share_params``) is given the agent index (``make_qvalue``). When the actions carry gradient (the actor step), row i's
     joint action passes gradient through agent i's own action only (MADDPG, Lowe et al. 2017:
     ``grad_{theta_i} J = E[grad_{theta_i} pi_i(o_i) grad_{a_i} Q_i(s, a_1..a_n)]``, the
     other agents' actions given).
