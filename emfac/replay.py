@@ -322,5 +322,5 @@ class _ObsFeature:
             new = self.fn(read(todo))
         if self.values is None:
             self.values = new.new_zeros(self.valid.shape[0], *new.shape[1:], dtype=dtype)
-        self.values[todo] = new
+        self.values[todo] = new.to(self.values.dtype)  # stored at the replay's dtype
         self.valid[todo] = True

@@ -91,6 +91,21 @@ def test_float16_observations_come_back_as_float32_of_the_rounded_values():
     assert tr.update(sample)["loss_critic"].dtype == torch.float32
 
 
+def test_float16_replay_stores_emfacs_cached_attention_at_half_and_returns_float32():
+    """Once f_att is frozen the replay caches its top-k per frame (an observation feature):
+    under float16 observations it is stored at float16 and sampled as float32."""
+    tr = Trainer(compose("emfac_2v2", [*TINY, "trainer.replay_obs_dtype=float16",
+                                       "algo.emfac.freeze_after=0"]))
+    with torch.no_grad():
+        tr.buffer.extend(tr.env.rollout(8, tr.explore, break_when_any_done=False))
+    assert tr.buffer.features, "the frozen attention is cached"
+    sample = tr.buffer.sample()
+    for key, feature in tr.buffer.features.items():
+        assert feature.values.dtype == torch.float16
+        assert sample[key].dtype == torch.float32
+    assert torch.isfinite(tr.update(sample)["loss_critic"])
+
+
 @pytest.mark.parametrize("extra", [(), ("trainer.replay_obs_dtype=float16",),
                                    ("trainer.n_step=3", "algo.mask_done_agents=true")])
 def test_the_replay_at_capacity_holds_the_bytes_predicted_before_allocation(extra):
