@@ -1,7 +1,8 @@
 """This checkout beside a git revision of itself, side by side in one run: the learners'
 update and the environment step.
 
-    .venv/bin/python -m benchmarks.revisions REV [--cases update env] [--rounds 3]
+    .venv/bin/python -m benchmarks.revisions REV [--cases update large env] [--rounds 3]
+        [--this key=value ...]
 
 ``REV`` (a commit, a tag, ``HEAD~3``) is exported with ``git archive`` into
 ``.bench/<commit>/`` (made once, ignored by git) and each measurement runs in a child
@@ -12,9 +13,12 @@ means this checkout is faster).
 
 Cases: ``update`` times one gradient update (``Trainer.update`` on replay samples of the
 same seeded rollout) of ITD3 at 5v5 and 20v20 and of EMFAC at 20v20, while E_a and f_att
-train and once they are frozen (``algo.emfac.freeze_after=0``); ``env`` times the batched
-environment step at 50 per side and batch 256, every fault off, with random actions. The
-children use only what every revision has (``compose``, ``Trainer``, ``PerimeterDefenseEnv``).
+train and once they are frozen (``algo.emfac.freeze_after=0``); ``large`` the same at 50 per
+side (ITD3, EMFAC training and frozen); ``env`` times the batched environment step at 50 per
+side and batch 256, every fault off, with random actions. ``--this`` adds overrides to this
+checkout's side only (``trainer.precision=bfloat16``: this checkout's cheaper update against
+the revision's as it was). The children use only what every revision has (``compose``,
+``Trainer``, ``PerimeterDefenseEnv``).
 """
 from __future__ import annotations
 
@@ -35,6 +39,11 @@ UPDATE_CASES = {
     "ITD3 20v20": ("itd3_20v20", []),
     "EMFAC 20v20, training E_a and f_att": ("emfac_20v20", []),
     "EMFAC 20v20, frozen": ("emfac_20v20", ["algo.emfac.freeze_after=0"]),
+}
+LARGE_CASES = {
+    "ITD3 50v50": ("itd3_50v50", []),
+    "EMFAC 50v50, training E_a and f_att": ("emfac_50v50", []),
+    "EMFAC 50v50, frozen": ("emfac_50v50", ["algo.emfac.freeze_after=0"]),
 }
 ENV_CASES = {"environment step, 50v50 x 256, faults off": (50, 256)}
 
@@ -105,25 +114,30 @@ def measure(tree: Path, what: str, args: dict) -> float:
     return json.loads(out.stdout.strip().splitlines()[-1])["ms"]
 
 
-def run(rev: str, cases=("update", "env"), rounds: int = 3, reps: int = 8) -> list[dict]:
+def run(rev: str, cases=("update", "env"), rounds: int = 3, reps: int = 8,
+        this_overrides=()) -> list[dict]:
     old = export(rev)
     jobs = []
-    if "update" in cases:
-        jobs += [(name, "update", {"recipe": r, "overrides": o, "warmup": 3, "reps": reps})
-                 for name, (r, o) in UPDATE_CASES.items()]
+    for case, table in (("update", UPDATE_CASES), ("large", LARGE_CASES)):
+        if case in cases:
+            jobs += [(name, "update", {"recipe": r, "overrides": o, "warmup": 3, "reps": reps})
+                     for name, (r, o) in table.items()]
     if "env" in cases:
         jobs += [(name, "env", {"n": n, "batch": b, "reps": 10 * reps})
                  for name, (n, b) in ENV_CASES.items()]
     rows = []
-    print(f"\n{rev} ({old.name}) beside this checkout: ms per call, median of {rounds} "
-          f"alternated rounds, 1 thread each")
+    print(f"\n{rev} ({old.name}) beside this checkout"
+          f"{' with ' + ' '.join(this_overrides) if this_overrides else ''}: ms per call, "
+          f"median of {rounds} alternated rounds, 1 thread each")
     print(f"{'case':<40} {rev:>12} {'this':>10} {'ratio':>7}")
     for name, what, args in jobs:
         times = {"rev": [], "this": []}
         for r in range(rounds):
             order = (("rev", old), ("this", ROOT)) if r % 2 == 0 else (("this", ROOT), ("rev", old))
             for side, tree in order:
-                times[side].append(measure(tree, what, args))
+                mine = {**args, "overrides": [*args["overrides"], *this_overrides]} \
+                    if side == "this" and what == "update" else args
+                times[side].append(measure(tree, what, mine))
         a, b = statistics.median(times["rev"]), statistics.median(times["this"])
         rows.append({"case": name, "rev_ms": a, "this_ms": b, "ratio": a / b,
                      "rounds": times})
@@ -135,14 +149,24 @@ def run(rev: str, cases=("update", "env"), rounds: int = 3, reps: int = 8) -> li
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("rev", help="the git revision to measure beside this checkout")
-    p.add_argument("--cases", nargs="+", choices=["update", "env"], default=["update", "env"])
+    p.add_argument("--cases", nargs="+", choices=["update", "large", "env"],
+                   default=["update", "env"])
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--reps", type=int, default=8, help="updates per measurement (x10 steps)")
+    p.add_argument("--this", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="overrides for this checkout's side only")
     p.add_argument("--json", default=None, help="also write the rows here")
     a = p.parse_args(argv)
-    rows = run(a.rev, a.cases, a.rounds, a.reps)
+    rows = run(a.rev, a.cases, a.rounds, a.reps, tuple(a.this))
     if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=2))
+        from emfac.experiments.job_store import provenance
+
+        argv = sys.argv[1:] if argv is None else list(argv)
+        record = {"command": " ".join(["python -m benchmarks.revisions", *argv]),
+                  "rev": a.rev, "this_overrides": a.this, "machine": provenance(),
+                  "rows": rows}
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(record, indent=2) + "\n")
 
 
 if __name__ == "__main__":
