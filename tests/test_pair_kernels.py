@@ -42,6 +42,28 @@ def test_fused_scores_and_gradients_match_a_float64_eager_reference(n, batch):
         assert err_fused <= max(4 * err_eager, 1e-5), (err_fused, err_eager)
 
 
+def test_one_process_scores_many_shapes_without_passing_the_recompile_limit():
+    """A collector, the minibatch, an evaluation and a benchmark over n call the scorer at
+    many shapes in one process: more than dynamo's recompile limit (8) of them still give
+    the eager scores (the kernels' sizes are symbolic, their batch dimensions flattened)."""
+    torch.manual_seed(0)
+    shapes = [(n, batch) for n in (3, 5, 12) for batch in ((), (1,), (7,), (2, 5))]
+    assert len(shapes) > torch._dynamo.config.recompile_limit
+    for n, batch in shapes:
+        nb = Neighbourhood(n)
+        obs_dim = 11 + 3 * (n - 1) + 3
+        eager = AgentAttention(nb, obs_dim, hidden=[8])
+        fused = AgentAttention(nb, obs_dim, hidden=[8], compiled=True)
+        fused.load_state_dict(eager.state_dict())
+        obs = torch.randn(*batch, n, obs_dim)
+        with torch.no_grad():  # a collector's call
+            got, want = fused.scores(obs), eager.scores(obs)
+        assert got.shape == want.shape == (*batch, n, n - 1)
+        assert torch.allclose(got, want, atol=1e-5), (n, batch)
+        # a training call: the inputs of the kernels depend on parameters that want grads
+        assert torch.allclose(fused.scores(obs).detach(), want, atol=1e-5), (n, batch)
+
+
 def test_a_fused_scorer_needs_one_hidden_layer():
     with pytest.raises(ValueError, match="one hidden layer"):
         AgentAttention(Neighbourhood(4), 11 + 9 + 3, hidden=[32, 32], compiled=True)

@@ -75,15 +75,26 @@ def _grad_w_out(blocks, own, w_block, w_out, g):
 
 @functools.cache
 def _kernel(name: str):
-    """The compiled kernel ``name`` (compiled once per process, on first use)."""
-    return torch.compile(globals()[name], fullgraph=True)
+    """The compiled kernel ``name`` (compiled on first use). Its inputs always have one batch
+    dimension (:func:`pair_scores` flattens the others), no ``requires_grad`` (:func:`_run`)
+    and symbolic sizes, so one process that scores several team sizes and batches (a
+    collector, the minibatch, a benchmark over n) reuses a few compilations instead of one
+    per shape, which soon passed dynamo's recompile limit of 8."""
+    return torch.compile(globals()[name], fullgraph=True, dynamic=True)
+
+
+def _run(name: str, *args):
+    """Kernel ``name`` on ``args`` with the tensors detached: the autograd graph is
+    :class:`_PairScores`' own, and a ``requires_grad`` flag would be one more guard (one
+    more compilation) for every shape."""
+    return _kernel(name)(*(a.detach() if isinstance(a, torch.Tensor) else a for a in args))
 
 
 class _PairScores(torch.autograd.Function):
     @staticmethod
     def forward(ctx, blocks, own, w_block, w_out, b_out):
         ctx.save_for_backward(blocks, own, w_block, w_out)
-        return _kernel("_scores")(blocks, own, w_block, w_out, b_out)
+        return _run("_scores", blocks, own, w_block, w_out, b_out)
 
     @staticmethod
     def backward(ctx, g):
@@ -95,12 +106,12 @@ class _PairScores(torch.autograd.Function):
         if need[0]:  # blocks from data never need one; a learnt observation would
             grad_blocks = _pre_relu_grad(*args) @ w_block
         if need[1]:
-            grad_own = _kernel("_grad_own")(*args)
+            grad_own = _run("_grad_own", *args)
         if need[2]:
-            column = _kernel("_grad_w_block_column")
-            grad_w = torch.stack([column(*args, c) for c in range(blocks.shape[-1])], -1)
+            grad_w = torch.stack([_run("_grad_w_block_column", *args, c)
+                                  for c in range(blocks.shape[-1])], -1)
         if need[3]:
-            grad_w_out = _kernel("_grad_w_out")(*args)
+            grad_w_out = _run("_grad_w_out", *args)
         if need[4]:
             grad_b = g.sum().reshape(1)
         return grad_blocks, grad_own, grad_w, grad_w_out, grad_b
@@ -127,7 +138,10 @@ def pair_scores(blocks: torch.Tensor, own: torch.Tensor, w_block: torch.Tensor,
             blocks, own, w_block, w_out, b_out = args
             h = torch.relu(own.unsqueeze(-2) + blocks @ w_block.T)
             return h @ w_out + b_out
-        return _PairScores.apply(*args)
+        blocks, own = args[0], args[1]
+        batch = blocks.shape[:-3]
+        flat = (blocks.reshape(-1, *blocks.shape[-3:]), own.reshape(-1, *own.shape[-2:]))
+        return _PairScores.apply(*flat, *args[2:]).reshape(*batch, *blocks.shape[-3:-1])
 
 
 __all__ = ["compiler_available", "pair_scores"]
