@@ -8,7 +8,8 @@
 For each scale and case, at one thread: the FLOPs of one gradient update (counted by
 ``torch.utils.flop_counter.FlopCounterMode``: the matrix products, which are nearly all of
 the arithmetic), the milliseconds per update (the median of ``--updates`` updates on drawn
-minibatches), the share of this core's matmul peak at the update's precision (the peak
+minibatches, the precisions of a case alternated update by update on one trainer, so their
+ratio is side by side), the share of this core's matmul peak at the update's precision (the peak
 measured in this process on a 5120x256x256 product, the shape of a 20v20 minibatch through a
 hidden layer), the frames collected per second by the exploring actor, the replay's bytes per
 frame and the run's peak memory (the replay at capacity, four copies of the parameters and
@@ -102,34 +103,44 @@ def filled_trainer(recipe: str, extra: list[str]) -> Trainer:
     return tr
 
 
-def measure(n: int, case: str, dtype: torch.dtype, updates: int, peak: float) -> dict:
+def measure(n: int, case: str, dtypes: list, updates: int, peaks: dict) -> list[dict]:
+    """One row per precision in ``dtypes``: one trainer, whose updates run at each precision
+    in turn (``updates`` rounds), so that load which comes and goes on a shared machine falls
+    on every precision alike and the rows' ratio is side by side."""
     algo, extra = CASES[case]
     tr = filled_trainer(f"{algo}_{n}v{n}", extra)
-    tr.precision = dtype  # the trainer's fallback line aside: the benchmark says which it ran
-    batches = tr.buffer.sample_many(updates + 4)
+    batches = tr.buffer.sample_many(len(dtypes) * updates + 4)
     for b in batches[:2]:  # warm-up (the delayed actor step falls on every other update)
-        tr.update(b)
+        for dtype in dtypes:
+            tr.precision = dtype
+            tr.update(b)
+    tr.precision = torch.float32
     with FlopCounterMode(display=False) as counter:
         tr.update(batches[2])
         tr.update(batches[3])
-    flops = counter.get_total_flops() / 2
-    times = []
-    for b in batches[4:]:
+    flops = counter.get_total_flops() / 2  # the same products at every precision
+    times = {dtype: [] for dtype in dtypes}
+    for r, b in enumerate(batches[4:]):
+        # the trainer's fallback line aside: the benchmark sets and says which it ran
+        tr.precision = dtype = dtypes[r % len(dtypes)]
         t = time.perf_counter()
         tr.update(b)
-        times.append(time.perf_counter() - t)
-    ms = 1e3 * statistics.median(times)
-    with update_precision(dtype, tr.device):
-        act = saved_activation_bytes(lambda: tr.learner.update(batches[0]))
+        times[dtype].append(time.perf_counter() - t)
     frame = tr.env.fake_tensordict().reshape(-1)[0]
     replay = tr.buffer.bytes_at_capacity(frame, tr.learner.obs_feature_bytes)
     nets = parameter_bytes(tr.learner) + parameter_bytes(tr.actor)
-    row = {"n": n, "case": case, "precision": str(dtype).removeprefix("torch."),
-           "gflop": flops / 1e9, "ms": ms, "peak_share": flops / (ms / 1e3) / (peak * 1e9),
-           "fps": collector_fps(tr, batches=1),
-           "replay_bytes_per_frame": replay / int(tr.cfg.trainer.buffer_size),
-           "peak_bytes": replay + nets + act, "activation_bytes": act}
-    return row
+    fps = collector_fps(tr, batches=1)  # the exploring actor runs float32 at any precision
+    rows = []
+    for dtype in dtypes:
+        ms = 1e3 * statistics.median(times[dtype])
+        with update_precision(dtype, tr.device):
+            act = saved_activation_bytes(lambda: tr.learner.update(batches[0]))
+        name = str(dtype).removeprefix("torch.")
+        rows.append({"n": n, "case": case, "precision": name, "gflop": flops / 1e9, "ms": ms,
+                     "peak_share": flops / (ms / 1e3) / (peaks[name] * 1e9), "fps": fps,
+                     "replay_bytes_per_frame": replay / int(tr.cfg.trainer.buffer_size),
+                     "peak_bytes": replay + nets + act, "activation_bytes": act})
+    return rows
 
 
 def figure(rows: list[dict], path: str) -> None:
@@ -194,13 +205,16 @@ def docs_block(record: dict) -> str:
         f"(5120x256x256): {peaks['float32']:.0f} GFLOP/s float32, {peaks['bfloat16']:.1f} "
         f"bfloat16 ({'native' if m['native_bfloat16'] else 'emulated: no AVX512-BF16 or AMX'})."),
         "",
-        ("| n | case | precision | GFLOP / update | ms / update | share of peak | frames/s "
-        "| replay kB / frame | peak memory |"),
-        "|---|---|---|---|---|---|---|---|---|",
+        ("| n | case | precision | GFLOP / update | ms / update | x float32 | share of peak "
+        "| frames/s | replay kB / frame | peak memory |"),
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    fp32 = {(r["n"], r["case"]): r["ms"] for r in record["rows"] if r["precision"] == "float32"}
     for r in record["rows"]:
+        base = fp32.get((r["n"], r["case"]))
+        speed = f"{base / r['ms']:.2f}" if base and r["precision"] != "float32" else "-"
         lines.append(f"| {r['n']} | {r['case']} | {r['precision']} | {r['gflop']:.2f} | "
-                     f"{r['ms']:.0f} | {r['peak_share']:.2f} | {r['fps']:.0f} | "
+                     f"{r['ms']:.0f} | {speed} | {r['peak_share']:.2f} | {r['fps']:.0f} | "
                      f"{r['replay_bytes_per_frame'] / 1e3:.1f} | {fmt_bytes(r['peak_bytes'])} |")
     if record.get("pairs"):
         lines += ["", ("f_att's pairs eager against fused (`algo.emfac.pair_kernels`), EMFAC's "
@@ -236,12 +250,10 @@ def run(scales=(5, 10, 20, 30, 50, 100), cases=tuple(CASES), precisions=("float3
     print(f"{'n':>4} {'case':<13} {'prec':<8} {'GFLOP':>7} {'ms/upd':>8} {'peak':>5} "
           f"{'frames/s':>9} {'kB/frame':>9} {'peak mem':>9}")
     rows = []
+    dtypes = [DTYPES[p] for p in precisions if p != "bfloat16" or native]
     for n in scales:
         for case in cases:
-            for p in precisions:
-                if p == "bfloat16" and not native:
-                    continue
-                r = measure(n, case, DTYPES[p], updates, peaks[p])
+            for r in measure(n, case, dtypes, updates, peaks):
                 rows.append(r)
                 print(f"{n:>4} {case:<13} {r['precision']:<8} {r['gflop']:>7.2f} "
                       f"{r['ms']:>8.1f} {r['peak_share']:>5.2f} {r['fps']:>9.0f} "

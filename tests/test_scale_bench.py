@@ -1,0 +1,22 @@
+"""benchmarks.scale_bench: the cost model's rows and the docs block drawn from them."""
+import torch
+
+from benchmarks import scale_bench
+
+
+def test_precisions_of_a_case_share_their_flops_and_the_block_gives_their_ratio():
+    rows = scale_bench.measure(2, "itd3", [torch.float32, torch.bfloat16], updates=2,
+                               peaks={"float32": 50.0, "bfloat16": 200.0})
+    fp32, bf16 = rows
+    assert (fp32["precision"], bf16["precision"]) == ("float32", "bfloat16")
+    assert fp32["gflop"] == bf16["gflop"] > 0 and fp32["ms"] > 0 and bf16["ms"] > 0
+    # the share of peak is against each precision's own peak
+    assert abs(fp32["peak_share"] * 50.0 * fp32["ms"] - bf16["peak_share"] * 200.0 * bf16["ms"]) \
+        < 1e-6 * fp32["peak_share"] * 50.0 * fp32["ms"]
+    record = {"rows": rows, "pairs": [], "peak_gflops": {"float32": 50.0, "bfloat16": 200.0},
+              "machine": {"cpu": "test", "capability": "x", "torch": torch.__version__,
+                          "commit": "0" * 40, "dirty": False, "native_bfloat16": True}}
+    block = scale_bench.docs_block(record)
+    lines = [line for line in block.splitlines() if line.startswith("| 2 | itd3 |")]
+    assert lines[0].split(" | ")[5] == "-"
+    assert lines[1].split(" | ")[5] == f"{fp32['ms'] / bf16['ms']:.2f}"
