@@ -9,10 +9,9 @@ For each scale and case, at one thread: the FLOPs of one gradient update (counte
 ``torch.utils.flop_counter.FlopCounterMode``: the matrix products, which are nearly all of
 the arithmetic), the milliseconds per update (the median of ``--updates`` updates on drawn
 minibatches, the precisions of a case alternated update by update on one trainer, so their
-ratio is side by side), the share of this core's matmul peak at the update's precision (the peak
-measured in this process on a 5120x256x256 product, the shape of a 20v20 minibatch through a
-hidden layer), the frames collected per second by the exploring actor, the replay's bytes per
-frame and the run's peak memory (the replay at capacity, four copies of the parameters and
+ratio is side by side), the share of this core's matmul peak at the update's precision (the
+fastest of the ``PEAK_SHAPES`` products, measured in this process), the frames collected per
+second by the exploring actor, the replay's bytes per frame and the run's peak memory (the replay at capacity, four copies of the parameters and
 the update's saved activations, measured with ``torch.autograd.graph.saved_tensors_hooks``).
 
 bfloat16 rows are timed only where the core multiplies bfloat16 natively
@@ -62,20 +61,26 @@ CASES = {
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 
 
-def matmul_peak(dtype: torch.dtype, shape=(5120, 256, 256), repeats: int = 15,
-                per_repeat: int = 3) -> float:
-    """GFLOP/s of the ``(m, k) @ (k, n)`` product at ``dtype``: the best of ``repeats``
-    timings of ``per_repeat`` products (the best, as the load of a shared core only slows)."""
-    m, k, n = shape
-    a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
-    a @ b
-    best = math.inf
-    for _ in range(repeats if dtype == torch.float32 else 3):
-        t = time.perf_counter()
-        for _ in range(per_repeat):
+PEAK_SHAPES = ((5120, 256, 256), (12800, 256, 256), (2048, 2048, 2048))
+"""The products the peak is the best of: a 20v20 and a 50v50 minibatch of a shared network
+through a hidden layer of 256, and a large square product (the library's best case)."""
+
+
+def matmul_peak(dtype: torch.dtype, shapes=PEAK_SHAPES, seconds: float = 1.0) -> float:
+    """GFLOP/s of the fastest ``(m, k) @ (k, n)`` product of ``shapes`` at ``dtype``: for
+    each, the best timing over about ``seconds`` (the best, as the load of a shared core only
+    slows it)."""
+    rates = []
+    for m, k, n in shapes:
+        a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
+        a @ b
+        best, start = math.inf, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            t = time.perf_counter()
             a @ b
-        best = min(best, (time.perf_counter() - t) / per_repeat)
-    return 2 * m * k * n / best / 1e9
+            best = min(best, time.perf_counter() - t)
+        rates.append(2 * m * k * n / best / 1e9)
+    return max(rates)
 
 
 def saved_activation_bytes(fn) -> int:
@@ -202,7 +207,8 @@ def docs_block(record: dict) -> str:
     lines = [
         (f"`{record.get('command', 'python -m benchmarks.scale_bench')}`, one thread, {m['cpu']} ({m['capability']}), torch {m['torch']}, commit "
         f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}. Matmul peak "
-        f"(5120x256x256): {peaks['float32']:.0f} GFLOP/s float32, {peaks['bfloat16']:.1f} "
+        f"(the best of {', '.join('x'.join(map(str, s)) for s in PEAK_SHAPES)}): "
+        f"{peaks['float32']:.0f} GFLOP/s float32, {peaks['bfloat16']:.0f} "
         f"bfloat16 ({'native' if m['native_bfloat16'] else 'emulated: no AVX512-BF16 or AMX'})."),
         "",
         ("| n | case | precision | GFLOP / update | ms / update | x float32 | share of peak "
@@ -253,6 +259,10 @@ def run(scales=(5, 10, 20, 30, 50, 100), cases=tuple(CASES), precisions=("float3
     dtypes = [DTYPES[p] for p in precisions if p != "bfloat16" or native]
     for n in scales:
         for case in cases:
+            # the core's speed drifts with the load of a shared machine: the peak is measured
+            # again before every case, and every share is taken against the best of them
+            for p in ("float32", "bfloat16"):
+                peaks[p] = max(peaks[p], matmul_peak(DTYPES[p], seconds=0.2))
             for r in measure(n, case, dtypes, updates, peaks):
                 rows.append(r)
                 print(f"{n:>4} {case:<13} {r['precision']:<8} {r['gflop']:>7.2f} "
@@ -262,6 +272,8 @@ def run(scales=(5, 10, 20, 30, 50, 100), cases=tuple(CASES), precisions=("float3
     if "bfloat16" in precisions and not native:
         print(f"(bfloat16 not timed: this core has no native bfloat16 matmuls, where the peak "
               f"is {peaks['float32'] / peaks['bfloat16']:.0f}x below float32's)")
+    for r in rows:
+        r["peak_share"] = r["gflop"] / (r["ms"] / 1e3) / peaks[r["precision"]]
     pair_rows = pair_kernel_ratios(pairs) if pairs else []
     torch.set_num_threads(threads)
     record = {"command": command, "rows": rows, "pairs": pair_rows, "peak_gflops": peaks,
