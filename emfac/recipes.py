@@ -7,10 +7,14 @@ replace base.yaml's, which are the perimeter-defense game's.
 A scale file may also be a variant of a scale, ``<n>v<n>_<variant>`` (the learning ladder's
 ``1v1_velocity``, ``1v1_rate``): it must exist as ``scales/<n>v<n>_<variant>.yaml``.
 
+The scale's name sets ``env.n_defenders = n``; a scale file holds only what else differs,
+and a scale with no file of its own (``7v7``) is the defaults at that size. base.yaml and
+the typed options of :mod:`emfac.options` (``algo.emfac``, ``algo.mean_field``) state every
+default once: a recipe file that sets a key to its default is refused by the suite.
+
 All files are merged in OmegaConf struct mode, so an algorithm or scale file, or a
 ``key=value`` override, that names a key base.yaml does not declare is an error naming the
-key and the recipe. A scale with no file of its own (``7v7``) is built from the defaults with
-``env.n_defenders = n``. ``env.kwargs`` is left open: its entries go to the environment.
+key and the recipe. ``env.kwargs`` is left open: its entries go to the environment.
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from emfac.envs import ENVS
 from emfac.errors import RecipeError
+from emfac.options import SECTIONS, defaults
 
 PRECISIONS = ("float32", "bfloat16")
 """The values of ``trainer.precision`` (emfac/precision.py runs them)."""
@@ -65,23 +70,6 @@ def recipes_dir() -> Path:
     if env:
         return Path(env)
     return Path(__file__).resolve().parent.parent / "recipes"
-
-
-def base_defaults(section: str) -> dict:
-    """One section of ``base.yaml`` (``"algo.emfac"``) as a plain dict (a new one each call):
-    the one place the defaults live, for code that builds a module without a recipe. The file
-    is read once per recipes folder, when first asked, not when a module is imported."""
-    cfg = OmegaConf.select(_base_yaml(recipes_dir() / "base.yaml"), section)
-    if cfg is None:
-        raise KeyError(f"base.yaml has no section {section!r}")
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
-@functools.cache
-def _base_yaml(path: Path) -> DictConfig:
-    cfg = OmegaConf.load(path)
-    OmegaConf.set_readonly(cfg, True)  # shared by every caller
-    return cfg
 
 
 def algorithms() -> list[str]:
@@ -236,16 +224,20 @@ def _recipe_files(files: tuple, texts: tuple, recipe: str) -> DictConfig:
     base, algo, env, scale = files
     base_text, algo_text, env_text, scale_text = texts
     cfg = _load(base, recipe, base_text)
+    # the typed options' sections, whose defaults live in emfac/options.py alone
+    for section, options in SECTIONS.items():
+        cfg.algo[section] = defaults(options)
     OmegaConf.set_struct(cfg, True)
     OmegaConf.set_struct(cfg.env.kwargs, False)
     cfg = _merge(cfg, _load(algo, recipe, algo_text), recipe, f"algorithms/{algo.name}")
     if env_text is not None:
         cfg = _merge_env_file(cfg, _load(env, recipe, env_text), recipe, env.name)
-    elif scale_text is not None:
-        cfg = _merge(cfg, _load(scale, recipe, scale_text), recipe, f"scales/{scale.name}")
     else:
+        # the scale's name gives the team size; its file (if any) sets what else differs
         n = int(scale.stem.split("v")[0])
         cfg = _merge(cfg, {"env": {"n_defenders": n}}, recipe, scale.stem)
+        if scale_text is not None:
+            cfg = _merge(cfg, _load(scale, recipe, scale_text), recipe, f"scales/{scale.name}")
     cfg.recipe = recipe
     return cfg
 

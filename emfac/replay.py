@@ -107,7 +107,7 @@ def n_step_transitions(batch: TensorDict, n_step: int, gamma: float) -> dict:
 class ObsOnceReplay:
     def __init__(self, capacity: int, batch_size: int, steps_per_batch: int,
                  n_agents: int, margin: float = 0.05, store_acting: bool = False,
-                 extra_keys: tuple = (), n_step: int = 1, gamma: float = 0.99,
+                 extra_keys: tuple = (), n_step: int = 1, gamma: float | None = None,
                  keep_one_step: bool = False, device="cpu", obs_dtype=torch.float32):
         self.capacity = int(capacity)
         # the frame ring's floating-point entries (and observation features) are stored in
@@ -116,9 +116,12 @@ class ObsOnceReplay:
         self.device = torch.device(device)  # both rings and every sample live here
         self.store_acting = store_acting  # keep ACTING_KEY (the losses' done-agent mask)
         self.extra_keys = tuple(extra_keys)  # more root keys to keep (a teacher's action)
-        self.n_step, self.gamma = int(n_step), float(gamma)
+        self.n_step = int(n_step)
         if self.n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
+        if self.n_step > 1 and gamma is None:
+            raise ValueError("n_step > 1 discounts the window's rewards: give gamma")
+        self.gamma = None if gamma is None else float(gamma)
         self.keep_one_step = bool(keep_one_step) and self.n_step > 1
         self.batch_size = int(batch_size)
         self.n_agents = n_agents

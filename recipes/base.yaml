@@ -54,35 +54,8 @@ algo:
   dodge: true          # rule_based only
   planner_memory: true # planner_obs only: false makes it a memoryless law, as an MLP actor is
   teacher: planner     # dagger only: the emfac.registry.ACTORS entry that labels the states
-  emfac:               # EMFAC and its ablations (docs/emfac.md)
-    high_action_dim: 4             # the paper: 4
-    attention_rate: 0.3            # k, the paper: 0.3; count = floor(k (n-1)), see min_keep
-    min_keep: 1                    # keep at least this many neighbours when k > 0
-    neighbour_radius: null         # null: all other live defenders; float: distance <= radius
-    divide_by_count: false         # true: ma_i = (1/N_i) sum_j w'_ij a_hat_j (paper, literal)
-    detach_mean_action: true       # ma_i gives no gradient to the neighbours' actors
-    type_encoding: onehot          # onehot | embedding
-    encoder_hidden: [128, 128]     # E_a
-    decoder_hidden: [128, 128]     # D_s and D_R
-    attention_hidden: [32]         # f_att's scorer: runs on n (n-1) pairs per sample
-    pair_kernels: eager            # eager | fused: f_att's n (n-1) pairs in compiled kernels and
-                                   # the neighbours' means as one matrix product (the same sums
-                                   # in another order; needs a C++ compiler; docs/performance.md)
-    decoder_own_action: false      # D_s also sees the own high-level action (not in the paper)
-    critic_own_action: raw         # the own action in the critic input: raw (a_i itself; the
-                                   # neighbours stay embedded) | high_level (a_hat_i); paper:
-                                   # high_level (docs/learning.md: 10v10, 0.709 against 0.633)
-    critic_mean_action: embedded   # the neighbours in the critic input: embedded (sum_j w'_ij
-                                   # a_hat_j, the paper) | none (left out: attention on the state only)
-    lr: 0.001                      # the representation optimiser (Adam)
-    freeze_after: 5000             # representation updates before E_a, f_att freeze; null: never
-    every: 1                       # one representation update every `every` RL updates
-    huber_delta: 1.0
-    cache_frozen_attention: true  # once frozen, the replay stores f_att's top-k per frame
-  mean_field:          # mtmfac, emfac_wo_emf (docs/algorithms.md)
-    n_types: 16        # perimeter_defense.dynamics.N_TYPES, the game's (checked when built)
-    detach_mean_action: true
-    neighbour_radius: null
+  # algo.emfac (EMFAC and its ablations) and algo.mean_field (MTMFAC, EMFAC w/o EMF): their
+  # keys and defaults are emfac/options.py's EMFACOptions and MeanFieldOptions, stated there only
 
 trainer:
   total_frames: 200000

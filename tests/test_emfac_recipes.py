@@ -76,14 +76,14 @@ def test_resume_restores_the_representation_modules():
 
 
 def test_emfac_settings_are_recipe_keys():
-    """Every setting of recipes/base.yaml's ``algo.emfac`` is a key whose override reaches the
-    modules and the representation schedule."""
+    """Every option of ``EMFACOptions`` is a recipe key (``algo.emfac``) whose override
+    reaches the modules and the representation schedule."""
     from emfac.modules.emfac_critic_inputs import emfac_config
-    from emfac.recipes import base_defaults
+    from emfac.options import EMFACOptions, defaults
 
     cfg = compose("emfac_5v5", ["algo.emfac.attention_rate=0.5", "algo.emfac.freeze_after=7"])
     o = emfac_config(cfg)
-    assert set(cfg.algo.emfac) == set(base_defaults("algo.emfac"))
+    assert set(cfg.algo.emfac) == set(defaults(EMFACOptions))
     assert o["attention_rate"] == 0.5 and o["freeze_after"] == 7 and o["high_action_dim"] == 4
     trainer = start_run(compose("emfac_2v2", FAST + ["algo.emfac.freeze_after=3"]))
     trainer.train()

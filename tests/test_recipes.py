@@ -22,6 +22,58 @@ def test_every_recipe_resolves(algo, n):
     assert f"{algo}_{n}v{n}" in list_recipes()
 
 
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def test_each_default_is_stated_once():
+    """A recipe file never sets a key to its default (base.yaml's, or emfac/options.py's for
+    the typed sections); a scale file never sets env.n_defenders (the scale's name does), and
+    base.yaml states none of the typed options."""
+    from emfac.options import SECTIONS, defaults
+    from emfac.recipes import recipes_dir
+
+    root = recipes_dir()
+    base = OmegaConf.to_container(OmegaConf.load(root / "base.yaml"))
+    assert not set(SECTIONS) & set(base["algo"]), "typed options restated in base.yaml"
+    base["algo"].update({name: defaults(cls) for name, cls in SECTIONS.items()})
+    default = _flat(base)
+    restated = []
+    for path in sorted(root.rglob("*.yaml")):
+        if path.name == "base.yaml":
+            continue
+        for key, value in _flat(OmegaConf.to_container(OmegaConf.load(path)) or {}).items():
+            own_kwargs = path.parent.name == "envs" and key.startswith("env.kwargs.")
+            if (key in default and default[key] == value and not own_kwargs) or (
+                    path.parent.name == "scales" and key == "env.n_defenders"):
+                restated.append(f"{path.relative_to(root)}: {key}")
+    assert not restated, restated
+
+
+def test_no_network_module_reads_a_recipe():
+    """emfac/modules, losses and learners take their options from the caller or from
+    emfac/options.py, never from the recipe loader (docstring examples aside)."""
+    import ast
+
+    import emfac
+
+    pkg = Path(emfac.__file__).parent
+    readers = []
+    for path in sorted(p for d in ("modules", "losses", "learners") for p in (pkg / d).glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n == "emfac.recipes" or n.startswith("emfac.recipes.") for n in names):
+                readers.append(f"{path.relative_to(pkg)}:{node.lineno}")
+    assert not readers, readers
+
+
 @pytest.mark.parametrize("algo", ["maddpg", "matd3", "haddpg", "hatd3"])
 def test_paper_hyperparameters_are_one_override_away(algo):
     """The paper's table (buffer, batch, gamma, learning rates, noises, networks) is the
@@ -91,9 +143,9 @@ def test_a_composed_config_is_the_callers_and_an_edited_recipe_is_read_again(tmp
     shutil.copytree(Path(__file__).parents[1] / "recipes", recipes)
     monkeypatch.setenv("EMFAC_RECIPES", str(recipes))
     scale = recipes / "scales" / "5v5.yaml"
-    assert compose("itd3_5v5").env.num_envs == 64
-    scale.write_text(scale.read_text().replace("num_envs: 64", "num_envs: 32"))
-    assert compose("itd3_5v5").env.num_envs == 32
+    assert compose("itd3_5v5").trainer.total_frames == 393216
+    scale.write_text(scale.read_text().replace("total_frames: 393216", "total_frames: 1024"))
+    assert compose("itd3_5v5").trainer.total_frames == 1024
 
 
 @pytest.mark.parametrize("name,overrides,needle", [

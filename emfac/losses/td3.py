@@ -31,7 +31,8 @@ internals leaves it working.
 >>> critic = TensorDictSequential(
 ...     LocalObsAction({"obs_dim": 3, "action_dim": 1}),
 ...     TensorDictModule(torch.nn.Linear(4, 1), [CRITIC_INPUT], [("defenders", "q")]))
->>> loss = TwinCriticTD3Loss(actor, critic, action_spec=Bounded(-1, 1, (1,)))
+>>> loss = TwinCriticTD3Loss(actor, critic, action_spec=Bounded(-1, 1, (1,)),
+...                          policy_noise=0.2, noise_clip=0.5)
 >>> loss.set_keys(action=ACTION, state_action_value=("defenders", "q"),
 ...               reward=("defenders", "reward"), done=("defenders", "done"),
 ...               terminated=("defenders", "terminated"))
@@ -72,7 +73,9 @@ class TwinCriticTD3Loss(LossModule):
             each twin).
         action_spec: a ``Bounded`` spec (or a ``Composite`` holding one under the action key)
             for the clamp of the smoothed target action.
-        num_qvalue_nets, policy_noise, noise_clip, loss_function: TD3's (``TD3Loss``'s names).
+        policy_noise, noise_clip: the target smoothing's scale and clip, required (the
+            recipe's ``algo.policy_noise`` and ``algo.noise_clip`` are the one default).
+        num_qvalue_nets, loss_function: TD3's (``TD3Loss``'s names).
         deactivate_vmap: evaluate the twins in a Python loop instead of ``torch.vmap``.
 
     ``set_keys`` takes ``action``, ``state_action_value``, ``reward``, ``done`` and
@@ -99,7 +102,7 @@ class TwinCriticTD3Loss(LossModule):
     target_qvalue_network_params: TensorDictParams
 
     def __init__(self, actor_network: TensorDictModuleBase, qvalue_network, *, action_spec,
-                 num_qvalue_nets: int = 2, policy_noise: float = 0.2, noise_clip: float = 0.5,
+                 policy_noise: float, noise_clip: float, num_qvalue_nets: int = 2,
                  loss_function: str = "l2", deactivate_vmap: bool = False):
         super().__init__()
         self.deactivate_vmap = bool(deactivate_vmap)

@@ -64,24 +64,19 @@ from emfac.modules.high_level_action import (
     types_from_obs,
 )
 from emfac.modules.pair_scores import compiler_available
-from emfac.recipes import base_defaults
+from emfac.options import EMFACOptions, merged_options
 
 
 def emfac_config(cfg) -> dict:
-    """recipes/base.yaml's ``algo.emfac`` updated with ``cfg.algo.emfac`` (when the recipe
-    has that section)."""
-    out = base_defaults("algo.emfac")
-    if cfg is None:
-        return out
-    sec = OmegaConf.select(cfg, "algo.emfac", default=None) if OmegaConf.is_config(cfg) else (
-        cfg.get("algo", {}).get("emfac") if isinstance(cfg, dict) else None)
-    if sec is not None:
-        sec = OmegaConf.to_container(sec, resolve=True) if OmegaConf.is_config(sec) else dict(sec)
-        unknown = set(sec) - set(out)
-        if unknown:
-            raise KeyError(f"unknown algo.emfac keys {sorted(unknown)}; known: {sorted(out)}")
-        out.update(sec)
-    return out
+    """:class:`emfac.options.EMFACOptions`' defaults updated with ``cfg.algo.emfac`` (when
+    ``cfg`` has that section)."""
+    sec = None
+    if cfg is not None:
+        sec = OmegaConf.select(cfg, "algo.emfac", default=None) if OmegaConf.is_config(cfg) \
+            else (cfg.get("algo", {}).get("emfac") if isinstance(cfg, dict) else None)
+    if OmegaConf.is_config(sec):
+        sec = OmegaConf.to_container(sec, resolve=True)
+    return merged_options(EMFACOptions, sec)
 
 
 def _choice(options: dict, key: str, choices: tuple[str, ...]) -> str:
@@ -98,12 +93,7 @@ class EMFACComponents(nn.Module):
     def __init__(self, n_agents: int, obs_dim: int, action_dim: int = 2, layout: dict | None = None,
                  far_distance: float = FAR_DISTANCE, **options):
         super().__init__()
-        o = base_defaults("algo.emfac")
-        unknown = set(options) - set(o)
-        if unknown:
-            raise KeyError(f"unknown EMFAC options {sorted(unknown)}")
-        o.update(options)
-        self.options = o
+        self.options = o = merged_options(EMFACOptions, options)
         self.n_agents, self.obs_dim, self.action_dim = n_agents, obs_dim, action_dim
         h = self.high_action_dim = int(o["high_action_dim"])
         self.neighbourhood = Neighbourhood(n_agents, layout, radius=o["neighbour_radius"],

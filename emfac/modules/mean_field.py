@@ -37,20 +37,14 @@ from emfac.modules.high_level_action import (
     gather_others,
     types_from_obs,
 )
-from emfac.recipes import base_defaults
+from emfac.options import MeanFieldOptions, merged_options
 
 
 def mean_field_config(cfg) -> dict:
-    out = base_defaults("algo.mean_field")
     sec = OmegaConf.select(cfg, "algo.mean_field", default=None) if OmegaConf.is_config(cfg) \
         else None
-    if sec is not None:
-        sec = OmegaConf.to_container(sec, resolve=True)
-        unknown = set(sec) - set(out)
-        if unknown:
-            raise KeyError(f"unknown algo.mean_field keys {sorted(unknown)}; "
-                           f"known: {sorted(out)}")
-        out.update(sec)
+    out = merged_options(MeanFieldOptions,
+                         OmegaConf.to_container(sec, resolve=True) if sec is not None else None)
     # the observation holds type / (N_TYPES - 1): another count would read the types wrongly
     if out["n_types"] != N_TYPES:
         raise ValueError(f"algo.mean_field.n_types must be the game's N_TYPES ({N_TYPES}), "

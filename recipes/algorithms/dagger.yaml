@@ -4,7 +4,6 @@
 algo:
   name: dagger
   loss: imitation
-  teacher: planner
   mask_done_agents: true
 trainer:
   init_random_frames: 0   # every collected step needs the teacher's label

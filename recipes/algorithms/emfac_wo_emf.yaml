@@ -4,6 +4,4 @@
 algo:
   name: emfac_wo_emf
   critic_input: mtmf_attention
-  loss: td3
-  policy_delay: 2
   aux_losses: [attention_representation]

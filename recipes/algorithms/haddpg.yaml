@@ -9,5 +9,4 @@ algo:
   loss: ddpg             # per-agent critics on each defender's reward; HARL: ddpg_team
   policy_delay: 1
   actor_update: sequential
-  share_params: true     # one actor, one sequential step per agent (HARL's share_param)
   action_penalty: 0.1    # as HATD3; paper: 0

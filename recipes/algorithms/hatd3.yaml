@@ -5,8 +5,5 @@
 algo:
   name: hatd3
   critic_input: agent_global  # [o_i, a_i, s, a_-i]; paper (HARL): global
-  loss: td3              # per-agent critics on each defender's reward; HARL: td3_team (one critic)
-  policy_delay: 2
   actor_update: sequential
-  share_params: true     # one actor, one sequential step per agent (HARL's share_param)
   action_penalty: 0.1    # as MATD3; paper: 0

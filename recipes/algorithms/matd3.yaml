@@ -3,6 +3,4 @@
 algo:
   name: matd3
   critic_input: agent_global  # [o_i, a_i, s, a_-i] (docs/learning.md); paper: global
-  loss: td3
-  policy_delay: 2
   action_penalty: 0.1          # keeps the actor off the saturation (docs/learning.md); paper: 0

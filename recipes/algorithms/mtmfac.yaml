@@ -4,5 +4,3 @@
 algo:
   name: mtmfac
   critic_input: mtmf
-  loss: td3
-  policy_delay: 2

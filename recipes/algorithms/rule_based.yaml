@@ -3,4 +3,3 @@ algo:
   name: rule_based
   learn: false
   actor: rule_based
-  dodge: true

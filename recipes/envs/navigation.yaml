@@ -13,14 +13,9 @@ algo:
   policy_noise: 0.2
   noise_clip: 0.5
 trainer:
-  total_frames: 200000
-  frames_per_batch: 1024
-  updates_per_batch: 64
   init_random_frames: 4096
   learning_starts: 4096
-  gamma: 0.99
 eval:
   episodes: 32
   num_envs: 32
-  every_frames: 20000
   max_steps: 200

@@ -20,12 +20,10 @@ trainer:
   updates_per_batch: 1
   init_random_frames: 1000
   learning_starts: 1000
-  batch_size: 256
   buffer_size: 200000
   gamma: 0.98
   tau: 0.005
   actor_lr: 0.001
-  critic_lr: 0.001
 eval:
   episodes: 20
   num_envs: 20

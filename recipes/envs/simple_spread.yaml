@@ -15,23 +15,17 @@ algo:
   policy_noise: 0.2
   noise_clip: 0.5
 trainer:
-  total_frames: 200000
   frames_per_batch: 200
   updates_per_batch: 50    # one update per 4 frames
   init_random_frames: 2000
   learning_starts: 2000
-  batch_size: 256
-  buffer_size: 100000
   gamma: 0.95              # MADDPG's on MPE (Lowe et al., 2017)
   tau: 0.01
   actor_lr: 0.001
-  critic_lr: 0.001
 eval:
   episodes: 40
   num_envs: 40
   every_frames: 5000
   max_steps: 100
-checkpoint:
-  every_frames: 20000
 logger:
   every_frames: 1000

@@ -1,6 +1,5 @@
 # 100 defenders against 100 attackers (beyond the paper's 50).
 env:
-  n_defenders: 100
   num_envs: 8    # parallel games: each frame is already 100 agents' rows
 trainer:
   total_frames: 1000000

@@ -1,8 +1,6 @@
 # The learning ladder's second rung (docs/learning.md): one defender of one rate type
 # (0: agile missile, commanded yaw and pitch rates; the zero action flies straight on), no wind.
 env:
-  n_defenders: 1
-  num_envs: 64
   kwargs:
     dynamics_types: [0]
     wind: false

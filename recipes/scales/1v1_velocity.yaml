@@ -1,8 +1,6 @@
 # The learning ladder's first rung (docs/learning.md): one defender of one velocity type
 # (12: yaw and pitch set relative to the line of sight, slow, low wind gain), no wind.
 env:
-  n_defenders: 1
-  num_envs: 64
   kwargs:
     dynamics_types: [12]
     wind: false
