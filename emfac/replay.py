@@ -276,8 +276,8 @@ class ObsOnceReplay:
             "obs_capacity": self.obs_capacity,
             "capacity": self.capacity,
             "frames": _filled(self.frames, n_obs),
-            "transitions": _filled(self.transitions._storage, n_tr),
-            "writer": self.transitions._writer.state_dict(),
+            "transitions": _filled(self.transitions.storage, n_tr),
+            "writer": self.transitions.writer.state_dict(),
         }
 
     def load_state_dict(self, sd: dict) -> None:
@@ -291,11 +291,11 @@ class ObsOnceReplay:
             self.transitions.load_state_dict(sd["transitions"])
         else:
             for storage, data in ((self.frames, sd["frames"]),
-                                  (self.transitions._storage, sd["transitions"])):
+                                  (self.transitions.storage, sd["transitions"])):
                 if data is not None:
                     td = TensorDict(data["data"], batch_size=[data["n"]])
                     storage.set(torch.arange(data["n"], device=self.device), td)
-            self.transitions._writer.load_state_dict(sd["writer"])
+            self.transitions.writer.load_state_dict(sd["writer"])
         self.obs_written = sd["obs_written"]
         for feature in self.features.values():
             feature.valid[:] = False
@@ -304,8 +304,8 @@ class ObsOnceReplay:
 def _filled(storage, n: int) -> dict | None:
     if n == 0:
         return None
-    # a clone: torch.save writes the whole storage behind a view
-    return {"n": n, "data": storage._storage[:n].clone().to_dict()}
+    # gathered (a copy): torch.save would write the whole storage behind a view
+    return {"n": n, "data": storage.get(torch.arange(n, device=storage.device)).to_dict()}
 
 
 class _ObsFeature:
