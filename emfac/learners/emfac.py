@@ -53,7 +53,7 @@ class EMFACLearner(OffPolicyLearner):
         # the representation models one step of the game, whatever the critic's n-step target
         self.needs_one_step = self.representation is not None and int(cfg.trainer.n_step) > 1
         n = int(info["n_agents"])
-        if components.uses_attention and components.options["cache_frozen_attention"]:
+        if builder.uses_attention and components.options["cache_frozen_attention"]:
             self.obs_feature_bytes = 4 * n * (n - 1)  # the frozen top-k weights (WEIGHTS)
 
     def check_aux_losses(self, cfg) -> None:
@@ -68,14 +68,15 @@ class EMFACLearner(OffPolicyLearner):
         encoder = REPRESENTATIONS[name]
         return RepresentationLoss(
             comps, lr=float(o["lr"]), freeze_after=o["freeze_after"], every=int(o["every"]),
-            train_encoder=encoder, train_attention=comps.uses_attention or not encoder,
+            train_encoder=encoder,
+            train_attention=self.qvalue[0].uses_attention or not encoder,
             huber_delta=float(o["huber_delta"]),
             on_freeze=self.store_frozen_attention if encoder else None,
             **(ONE_STEP_KEYS if int(self.cfg.trainer.n_step) > 1 else {}))
 
     def store_frozen_attention(self) -> None:
         comps = self.components
-        if (self.replay is not None and comps.uses_attention
+        if (self.replay is not None and self.qvalue[0].uses_attention
                 and comps.options["cache_frozen_attention"]):
             self.replay.add_obs_feature(WEIGHTS, lambda f: comps.topk_weights(f.get(OBS)))
 

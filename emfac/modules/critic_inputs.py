@@ -35,6 +35,9 @@ class CriticInputBuilder(TensorDictModuleBase):
     obs_first: ClassVar[bool] = True
     """The output starts with the agent's own observation (or a reweighting of it that keeps
     the ``self`` block), so the observation's type feature sits at the same index."""
+    uses_attention: bool = False
+    """The input is weighted by EMFAC's f_att (its learner then trains f_att and caches the
+    frozen top-k)."""
 
     def forward(self, td):
         td.set(CRITIC_INPUT, self.build(td))

@@ -114,7 +114,6 @@ class EMFACComponents(nn.Module):
         self.reward_decoder = RewardDecoder(obs_dim, action_dim, o["decoder_hidden"])
         self.raw_own_action = _choice(o, "critic_own_action", ("raw", "high_level")) == "raw"
         self.mean_action = _choice(o, "critic_mean_action", ("embedded", "none")) == "embedded"
-        self.uses_attention = False  # set by a builder that weights by attention
         self._others = others_index(n_agents)
 
     @classmethod
@@ -207,8 +206,7 @@ class EMFACCriticInput(CriticInputBuilder):
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
         mean_dim = components.high_action_dim if components.mean_action else 0
         self.out_dim = components.obs_dim + components.own_action_dim + mean_dim
-        if weighted_obs or weighted_mean:
-            components.uses_attention = True
+        self.uses_attention = bool(weighted_obs or weighted_mean)
 
     @property
     def components(self) -> EMFACComponents:

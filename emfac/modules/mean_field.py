@@ -136,7 +136,7 @@ class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
         self.n_types, self.detach = int(n_types), bool(detach_mean_action)
         a = components.action_dim
         self.out_dim = components.obs_dim + a + self.n_types * (a + 1)
-        components.uses_attention = True
+        self.uses_attention = True
 
     @property
     def components(self):
