@@ -313,7 +313,7 @@ LONG = {long!r}
 def lifecycle_test(cfg, out):
     '''One short run and one that would take minutes.'''
     run_jobs([Job("short", "itd3_2v2", tuple(TINY)), Job("long", "itd3_2v2", tuple(LONG))],
-             Path(cfg.jobs), launcher="local", workers=2)
+             Path(cfg.jobs), launcher="local", workers=2, allow_dirty=True)
 
 if __name__ == "__main__":  # the pool's workers start by importing this file
     sys.exit(main(["experiment", "lifecycle_test", "out={out}"]))

@@ -17,6 +17,12 @@ a Markdown summary. Its config is data (an OmegaConf struct: a misspelt key is a
   a run trained by hand is not trained again (``emfac.experiments.job_store.add_runs``);
 - ``legacy``: ``true`` draws the store's legacy results (stored before results recorded their
   configuration), labelled ``(legacy)``, instead of training their jobs again;
+- ``allow_dirty``: ``true`` trains from a tree whose code (``emfac/``, ``envs/``,
+  ``recipes/``, ``pyproject.toml``) differs from its commit; without it such a tree trains
+  nothing (the ``smoke`` budget's throwaway runs aside). Each result records the commit and
+  the diff's hash and files, and every table of the report marks the runs trained so;
+- ``clean_only``: ``true`` trains again every result of the experiment that was not trained
+  from its recorded commit's code (dirty, or adopted with no code version), replacing it;
 - the experiment's own keys (see each experiment's ``DEFAULTS``).
 
 Training runs are jobs cached in the job store by their resolved configuration (two spellings

@@ -116,21 +116,58 @@ def _result(summary: dict, job: Job, config: dict, prov: dict, store_dir: Path) 
             "curve": rows}
 
 
+# what a run's code is: the package, the game, the recipes and the install
+CODE_PATHS = ("emfac", "envs", "recipes", "pyproject.toml")
+_ROOT = Path(__file__).resolve().parents[2]
+
+
+def _git(*args, root: Path = _ROOT) -> str:
+    try:
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                              check=False, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def code_changes(root: Path = _ROOT) -> dict:
+    """How the tree's code (``CODE_PATHS``) differs from its commit: ``{"files": [...],
+    "sha1": ...}``, the files changed or not yet tracked (ignored ones aside) and a hash of
+    the diff with the untracked files' contents; ``{"files": [], "sha1": None}`` when it is
+    the commit's. A checkout without git reads as unchanged (its ``commit`` is None)."""
+    changed = _git("diff", "--name-only", "HEAD", "--", *CODE_PATHS, root=root).splitlines()
+    untracked = _git("ls-files", "--others", "--exclude-standard", "--", *CODE_PATHS,
+                     root=root).splitlines()
+    files = sorted({*changed, *untracked} - {""})
+    if not files:
+        return {"files": [], "sha1": None}
+    digest = hashlib.sha1(_git("diff", "HEAD", "--binary", "--", *CODE_PATHS,
+                               root=root).encode())
+    for name in sorted(set(untracked) - {""}):
+        digest.update(name.encode() + b"\0" + (root / name).read_bytes())
+    return {"files": files, "sha1": digest.hexdigest()}
+
+
+def code_status(result: dict) -> str:
+    """``clean`` (trained from its recorded commit), ``dirty`` (from a tree whose code differed
+    from it; results stored before the code diff was recorded count when any tracked file
+    differed) or ``unrecorded`` (adopted or added by hand: the code version is not known)."""
+    prov = result.get("provenance") or {}
+    if "adopted" in prov or "added_from" in prov or not prov.get("commit"):
+        return "unrecorded"
+    if "code_changes" in prov:
+        return "dirty" if prov["code_changes"]["files"] else "clean"
+    return "dirty" if prov.get("dirty") else "clean"
+
+
 def provenance() -> dict:
-    """The code version, the library versions and the machine of a run (this process)."""
+    """The code version (the commit, and how the tree's code differs from it), the library
+    versions and the machine of a run (this process)."""
 
     import tensordict
     import torch
     import torchrl
 
-    root = Path(__file__).resolve().parents[2]
-
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=False,
-                                  timeout=10).stdout.strip()
-        except (OSError, subprocess.SubprocessError):
-            return ""
+    git = _git
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -143,6 +180,7 @@ def provenance() -> dict:
     return {
         "commit": git("rev-parse", "HEAD") or None,
         "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+        "code_changes": code_changes(),
         "torch": torch.__version__, "torchrl": torchrl.__version__,
         "tensordict": tensordict.__version__, "python": platform.python_version(),
         "cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(),

@@ -80,7 +80,10 @@ def _run(cfg, jobs, out):
         for key in added:
             print(f"added to {cfg.jobs}: {key}")
     results = run_jobs(jobs, Path(cfg.jobs), launcher=cfg.launcher, workers=cfg.workers,
-                       train=cfg.train, legacy=bool(cfg.legacy))
+                       train=cfg.train, legacy=bool(cfg.legacy),
+                       # a smoke run is a test's, never a result the docs draw
+                       allow_dirty=bool(cfg.allow_dirty) or cfg.budget == "smoke",
+                       clean_only=bool(cfg.clean_only))
     have = {r["key"] for r in results}
     missing = []
     for j in jobs:

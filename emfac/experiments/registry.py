@@ -12,7 +12,8 @@ from emfac.registry import Registry
 EXPERIMENTS = Registry("experiment")
 BUDGETS = ("smoke", "local", "paper")
 COMMON = {"budget": "local", "launcher": "local", "workers": None, "out": None, "jobs": None,
-          "seed": 0, "train": True, "add_runs": None, "legacy": False}
+          "seed": 0, "train": True, "add_runs": None, "legacy": False,
+          "allow_dirty": False, "clean_only": False}
 
 
 class ExperimentError(ValueError):

@@ -28,7 +28,16 @@ import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from .job_store import Job, _result, lookup, provenance, training_config
+from .job_store import (
+    Job,
+    _result,
+    code_changes,
+    code_status,
+    lookup,
+    provenance,
+    training_config,
+)
+from .registry import ExperimentError
 
 # the running experiment's name (set by run_experiment): the progress bar's label
 experiment_name: contextvars.ContextVar[str | None] = contextvars.ContextVar(
@@ -117,12 +126,19 @@ def _ignore_sigint() -> None:
 
 def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
              workers: int | None = None, progress: bool = True,
-             desc: str | None = None, train: bool = True, legacy: bool = False) -> list[dict]:
+             desc: str | None = None, train: bool = True, legacy: bool = False,
+             allow_dirty: bool = False, clean_only: bool = False) -> list[dict]:
     """Run what is not finished yet; return every job's result, in the order of ``jobs``.
 
     A job is finished when the store holds a fresh result for it (:func:`lookup`); a stale
     one is never drawn and is trained again. ``legacy=True`` draws legacy results (marked
-    ``"legacy": true``) instead of training their jobs. ``train=False`` runs nothing and
+    ``"legacy": true``) instead of training their jobs. A job is trained only from a tree
+    whose code is its commit's (:func:`~emfac.experiments.job_store.code_changes`): otherwise
+    an ``ExperimentError`` names the changed files, unless ``allow_dirty`` (the results
+    record the diff's hash and files, and every table that draws them marks them).
+    ``clean_only`` draws only the results trained from their recorded commit's code and
+    trains the others again, each replacing the result under its key.
+    ``train=False`` runs nothing and
     returns the results it may draw (still in the order of ``jobs``): a report of the part of
     a grid trained so far.
 
@@ -142,7 +158,7 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
     def drawn(key):
         status, result, _ = found[key]
         if status == "fresh":
-            return result
+            return None if clean_only and code_status(result) != "clean" else result
         if status == "legacy" and legacy:
             return {**result, "key": key, "legacy": True}
         return None
@@ -150,6 +166,15 @@ def run_jobs(jobs: list[Job], store_dir: Path, launcher: str = "local",
     if not train:
         return [r for r in (drawn(j.key) for j in jobs) if r is not None]
     todo = list({j.key: j for j in jobs if drawn(j.key) is None}.values())
+    if todo and not allow_dirty:
+        changed = code_changes()["files"]
+        if changed:
+            shown = ", ".join(changed[:6]) + (f" and {len(changed) - 6} more"
+                                               if len(changed) > 6 else "")
+            raise ExperimentError(
+                f"{len(todo)} runs to train, and the code differs from its commit in {shown}: "
+                f"commit it, or pass allow_dirty=true to train from this tree anyway (each "
+                f"result records the diff and is marked in every table that draws it)")
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run",
                desc=desc or experiment_name.get() or "runs", disable=not progress)
 

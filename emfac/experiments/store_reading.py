@@ -11,7 +11,7 @@ import json
 import re
 from pathlib import Path
 
-from .job_store import stored_difference, training_config
+from .job_store import code_status, stored_difference, training_config
 from .learning import BUDGETS, budget_overrides
 from .levers import LENGTHS, LEVERS, length_frames
 from .registry import ExperimentError
@@ -129,7 +129,7 @@ def rows_of(results: list[dict]) -> list[dict]:
         algo, scale = _split_recipe(r["recipe"])
         budget, setting = setting_of(r)
         rows.append({"algo": algo, "scale": scale, "seed": r["seed"], "budget": budget,
-                     "setting": setting, "key": r["key"],
+                     "setting": setting, "key": r["key"], "code": code_status(r),
                      **{k: r.get(k) for k in ("success_rate", "collision_rate", "test_reward",
                                               "updates", "wall_time_s")},
                      **{c: r.get(f"success_{c}") for c in CONTROLS},

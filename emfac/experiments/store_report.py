@@ -25,11 +25,12 @@ machine and a new result changes only the rows it belongs to (``stats.py``).
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 
+from .job_store import code_status
 from .learning import ABLATION_ALGOS, BUDGETS, PAPER_ALGOS, SWEEP_DIM, SWEEP_RATE
 from .levers import OBSERVATIONS
 from .registry import ExperimentError, experiment
@@ -79,6 +80,18 @@ def _iqm_cell(stats, name, v) -> str:
     return f"{point:.3f}" if ci is None else f"{point:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
 
 
+# how a runs cell marks the runs whose code is not their recorded commit's
+CODE_MARKS = {"dirty": "dirty", "unrecorded": "code unrecorded"}
+
+
+def _runs(rs) -> str:
+    """The number of runs, with how many were trained from a dirty tree or with their code
+    version unrecorded (``3 (1 dirty)``)."""
+    marks = [f"{sum(r['code'] == k for r in rs)} {shown}" for k, shown in CODE_MARKS.items()
+             if any(r["code"] == k for r in rs)]
+    return f"{len(rs)} ({', '.join(marks)})" if marks else str(len(rs))
+
+
 def _p_cell(p) -> str:
     return "-" if p is None else f"{p[0]:.2f} [{p[1][0]:.2f}, {p[1][1]:.2f}]"
 
@@ -118,7 +131,7 @@ def defaults_block(groups, stats, budget) -> str:
             p = (stats.improvement(f"{budget}/{scale}/{algo}>itd3", v, itd3)
                  if learner and algo != "itd3" else None)
             updates = np.mean([r["updates"] or 0 for r in rs])
-            lines.append([_label(algo), len(rs), _iqm_cell(stats, f"{budget}/{scale}/{algo}", v),
+            lines.append([_label(algo), _runs(rs), _iqm_cell(stats, f"{budget}/{scale}/{algo}", v),
                           _mean_std(v), f"{np.mean([r['collision_rate'] for r in rs]):.4f}",
                           _p_cell(p), verdict(p),
                           f"{int(updates):,}".replace(",", " ") if updates else "-",
@@ -144,7 +157,7 @@ def by_type_block(groups) -> str:
             continue
         cells = [f"{np.mean([r[c] for r in rs]):.3f}" if all(r[c] is not None for r in rs)
                  else "-" for c in CONTROLS]
-        lines.append([f"{scale}v{scale}", _label(algo), len(rs), *cells])
+        lines.append([f"{scale}v{scale}", _label(algo), _runs(rs), *cells])
     return _table(["scale", "algorithm", "runs", *CONTROLS], lines) if lines else "(none)\n"
 
 
@@ -160,7 +173,7 @@ def levers_block(groups, stats, budget) -> str:
         v, b = _succ(rs), _succ(base)
         p = stats.improvement(f"{budget}/{scale}/{algo}/{setting}>default", v, b)
         delta = f"{np.mean(v) - np.mean(b):+.3f}" if b else "-"
-        lines.append([f"{scale}v{scale}", algo, setting, len(rs),
+        lines.append([f"{scale}v{scale}", algo, setting, _runs(rs),
                       _iqm_cell(stats, f"{budget}/{scale}/{algo}/{setting}", v), _mean_std(v),
                       f"{np.mean([r['collision_rate'] for r in rs]):.4f}", delta, _p_cell(p),
                       verdict(p)])
@@ -197,17 +210,19 @@ def observation_block(groups) -> str:
 def ablation_block(groups, stats, budget, scale=20) -> str:
     """The paper's ablation table beside the stored runs at the same scale, and each of the
     paper's orderings with the probability that it holds."""
-    at = {a: _succ(groups.get((scale, a, "default"), [])) for a in PAPER_ABLATION}
+    runs = {a: groups.get((scale, a, "default"), []) for a in PAPER_ABLATION}
+    at = {a: _succ(rs) for a, rs in runs.items()}
     lines = []
     for a, (mean, std) in PAPER_ABLATION.items():
         v = at[a]
-        lines.append([ABLATION_NAMES[a], f"{mean / 100:.4f} ± {std / 100:.4f}", len(v),
+        lines.append([ABLATION_NAMES[a], f"{mean / 100:.4f} ± {std / 100:.4f}", _runs(runs[a]),
                       _iqm_cell(stats, f"{budget}/{scale}/{a}", v) if v else "not trained",
                       _mean_std(v) if v else "-"])
     for ref in ("itd3", "rule_based", "planner"):
-        v = _succ(groups.get((scale, ref, "default"), []))
+        rs = groups.get((scale, ref, "default"), [])
+        v = _succ(rs)
         if v:
-            lines.append([_label(ref), "-", len(v), _iqm_cell(stats, f"{budget}/{scale}/{ref}", v),
+            lines.append([_label(ref), "-", _runs(rs), _iqm_cell(stats, f"{budget}/{scale}/{ref}", v),
                           _mean_std(v)])
     orders = []
     for x, y in PAPER_ORDERINGS:
@@ -281,7 +296,7 @@ def sensitivity_block(groups, stats, budget, scale=SWEEP_SCALE) -> str:
             name = f"{budget}/{scale}/emfac" + ("" if point == own
                                                  else f"/sweep/{point[0]:g}/{point[1]:g}")
             p = None if point == own else stats.improvement(f"{name}>own", v, ref)
-            lines.append([shown + (" (the recipe's)" if point == own else ""), len(rs),
+            lines.append([shown + (" (the recipe's)" if point == own else ""), _runs(rs),
                           _iqm_cell(stats, name, v) if v else "not trained",
                           _mean_std(v) if v else "-",
                           f"{np.mean([r['collision_rate'] for r in rs]):.4f}" if rs else "-",
@@ -299,6 +314,8 @@ def headline_block(groups, stats, budget, scale=5) -> str:
         if rs:
             what = ("3 seeds" if len(rs) == 3 else f"{len(rs)} runs") if algo not in SCRIPTED \
                 else "scripted"
+            if (runs := _runs(rs)) != str(len(rs)):  # the runs not from their commit's code
+                what += f"; {runs.split('(', 1)[1][:-1]}"
             lines.append(f"- {_label(algo)}: success {_mean_std(_succ(rs))} ({what}), "
                          f"collisions {np.mean([r['collision_rate'] for r in rs]):.4f}")
     b = BUDGETS[budget]
@@ -308,8 +325,13 @@ def headline_block(groups, stats, budget, scale=5) -> str:
 
 
 def store_block(fresh, stale, legacy) -> str:
+    code = Counter(code_status(r) for r in fresh)
     return (f"The store holds {len(fresh)} fresh results, {len(stale)} stale and "
-            f"{len(legacy)} legacy (neither is drawn).\n"
+            f"{len(legacy)} legacy (neither is drawn). Of the fresh, {code['clean']} were "
+            f"trained from their recorded commit, {code['dirty']} from a tree whose code "
+            f"differed from it (marked *dirty* in the runs cells) and {code['unrecorded']} "
+            f"have no recorded code version (adopted legacy results, marked *code "
+            f"unrecorded*).\n"
             + (("\nStale (the keys that differ from what the job resolves to): "
                 + "; ".join(stale) + ".\n") if stale else ""))
 
