@@ -347,7 +347,7 @@ def test_mtmf_builder_reads_types_from_the_observation():
 
 def test_mtmf_attention_builder_weights_obs_and_type_means():
     trainer = _trainer("emfac_wo_emf_5v5")
-    b = trainer.learner.qvalue[0]
+    b = trainer.learner.critic_input
     assert isinstance(b, mf.AttentionMultiTypeMeanFieldInput)
     comps = trainer.learner.components
     td = _batch(trainer, 8)

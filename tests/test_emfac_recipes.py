@@ -42,7 +42,7 @@ def test_emfac_recipe_end_to_end(algo, n):
 def test_paper_own_action_recipe_end_to_end():
     trainer = start_run(compose("emfac_5v5", [*FAST, "algo.emfac.critic_own_action=high_level"]))
     o = trainer.info["obs_dim"]
-    assert trainer.learner.qvalue[0].out_dim == o + 4 + 4
+    assert trainer.learner.critic_input.out_dim == o + 4 + 4
     _check_trained(trainer, "emfac")
 
 
@@ -54,7 +54,7 @@ def _check_trained(trainer, algo):
     assert on_disk["frames"] == 256 and on_disk["updates"] > 0
     assert 0 <= on_disk["success_rate"] <= 1 and summary["frames"] == 256
     aux = trainer.learner.representation
-    builder = trainer.learner.qvalue[0]
+    builder = trainer.learner.critic_input
     assert builder.components is comps and aux.components is comps  # one shared container
     assert aux.steps == trainer.updates  # one representation step per RL update
     assert aux.train_attention == (algo != "emfac_wo_att_as")

@@ -72,7 +72,7 @@ def test_maddpg_critic_values_unchanged_by_the_gradient_masking():
     torch.manual_seed(0)
     trainer = _trainer("matd3_3v3")
     td = _batch(trainer)
-    builder = trainer.learner.qvalue[0]
+    builder = trainer.learner.critic_input
     plain = builder.build(td)
     a = td.get(ACTION).clone().requires_grad_(True)
     masked = builder.build(td.clone().set(ACTION, a))
@@ -89,10 +89,10 @@ def test_agent_global_input_is_own_obs_own_action_state_then_the_others():
     want = torch.stack([
         torch.cat([obs[:, i], act[:, i], state, *[act[:, j] for j in range(3) if j != i]], -1)
         for i in range(3)], 1)
-    builder = trainer.learner.qvalue[0]
+    builder = trainer.learner.critic_input
     torch.testing.assert_close(builder.build(td), want)
     assert builder.out_dim == want.shape[-1]
-    net = trainer.learner.qvalue[1].module
+    net = trainer.learner.loss_module.qvalue_network[1].module
     assert net.share_params and not net.agent_id
 
 
@@ -105,7 +105,7 @@ def test_global_obs_input_is_the_state_every_observation_and_the_joint_action(re
     td = _batch(trainer)
     obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
     row = torch.cat([state, obs.flatten(-2), act.flatten(-2)], -1)
-    builder = trainer.learner.qvalue[0]
+    builder = trainer.learner.critic_input
     torch.testing.assert_close(builder.build(td), row.unsqueeze(1).expand(-1, 3, -1))
     assert builder.out_dim == row.shape[-1]
     trainer.update(td)  # the loss (per-agent or team critic) runs on it
@@ -170,7 +170,7 @@ def test_the_asymmetric_critic_reads_the_state_and_trains_an_independent_learner
     td = _batch(trainer)
     obs, state, act = td.get(("defenders", "observation")), td.get("state"), td.get(ACTION)
     want = torch.stack([torch.cat([obs[:, i], act[:, i], state], -1) for i in range(3)], 1)
-    builder = trainer.learner.qvalue[0]
+    builder = trainer.learner.critic_input
     torch.testing.assert_close(builder.build(td), want)
     assert builder.out_dim == want.shape[-1]
     assert "state" not in trainer.actor.in_keys

@@ -106,7 +106,7 @@ class OffPolicyLearner(Learner):
     """DDPG / TD3 with the recipe's critic input and loss (``algo.loss``: an
     ``emfac.registry.LOSSES`` entry with a critic).
 
-    Attributes: ``qvalue`` (the critic: input builder and MLP), ``loss`` (the
+    Attributes: ``critic_input`` (the critic's input builder), ``loss`` (the
     :class:`emfac.losses.OffPolicyLoss`), ``actor_opt``, ``critic_opt``, ``target_updater``.
     """
 
@@ -121,11 +121,11 @@ class OffPolicyLearner(Learner):
         check_choice(cfg, "actor_update", self.actor_updates)
         self.check_aux_losses(cfg)
         self.max_grad_norm = cfg.trainer.max_grad_norm
-        # the critic's parameters live in the loss (TorchRL's functional copies); ``qvalue``
-        # is kept for its input builder, not registered, so they are not saved twice
-        self.__dict__["qvalue"] = make_qvalue(info, cfg, builder)
-        self.loss = LOSSES.get_or_raise(cfg.algo.loss)(actor, self.qvalue, info["action_spec"],
-                                                      cfg)
+        qvalue = make_qvalue(info, cfg, builder)
+        # the critic's parameters live in the loss (TorchRL's functional copies); its input
+        # builder holds none, so the learner keeps that alone
+        self.critic_input = qvalue[0]
+        self.loss = LOSSES.get_or_raise(cfg.algo.loss)(actor, qvalue, info["action_spec"], cfg)
         self.loss_module = self.loss.module  # registered: its parameters are this learner's
         self.target_updater = SoftUpdate(self.loss.module, tau=float(cfg.trainer.tau))
         self.actor_opt = self.make_actor_optimizer(actor)

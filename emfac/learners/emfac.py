@@ -16,8 +16,8 @@ weights are a fixed function of a stored observation, so the replay stores them 
 >>> tiny = ["env.num_envs=2", "trainer.batch_size=8", "trainer.progress=false"]
 >>> learner = Trainer(compose("emfac_2v2", tiny)).learner
 >>> sorted(name for name, _ in learner.named_children())
-['components', 'loss_module', 'representation']
->>> learner.qvalue[0].components is learner.components
+['components', 'critic_input', 'loss_module', 'representation']
+>>> learner.critic_input.components is learner.components
 True
 """
 from __future__ import annotations
@@ -69,14 +69,14 @@ class EMFACLearner(OffPolicyLearner):
         return RepresentationLoss(
             comps, lr=float(o["lr"]), freeze_after=o["freeze_after"], every=int(o["every"]),
             train_encoder=encoder,
-            train_attention=self.qvalue[0].uses_attention or not encoder,
+            train_attention=self.critic_input.uses_attention or not encoder,
             huber_delta=float(o["huber_delta"]),
             on_freeze=self.store_frozen_attention if encoder else None,
             **(ONE_STEP_KEYS if int(self.cfg.trainer.n_step) > 1 else {}))
 
     def store_frozen_attention(self) -> None:
         comps = self.components
-        if (self.replay is not None and self.qvalue[0].uses_attention
+        if (self.replay is not None and self.critic_input.uses_attention
                 and comps.options["cache_frozen_attention"]):
             self.replay.add_obs_feature(WEIGHTS, lambda f: comps.topk_weights(f.get(OBS)))
 
@@ -86,9 +86,8 @@ class EMFACLearner(OffPolicyLearner):
             self.store_frozen_attention()
 
     def update(self, td) -> dict:
-        builder = self.qvalue[0]
-        if isinstance(builder, EMFACCriticInput):
-            builder.add_observation_side(td)  # read by the critic and the actor step
+        if isinstance(self.critic_input, EMFACCriticInput):
+            self.critic_input.add_observation_side(td)  # read by the critic and the actor step
         out = super().update(td)
         if self.representation is not None:
             out.update(self.representation(td))

@@ -60,8 +60,8 @@ class GlobalStateJointAction(CriticInputBuilder):
     """Centralised critics (MADDPG, MATD3): every agent's critic sees s and (a_1..a_n).
 
     The joint action is in agent index order and the same for every agent, so a shared
-    critic network (``algo.share_params``) is given the agent index (``make_qvalue``). When the actions carry gradient (the actor step), row i's
-    joint action passes gradient through agent i's own action only (MADDPG, Lowe et al. 2017:
+    critic network (``algo.share_params``) is given the agent index (``make_qvalue``). Row
+    i's joint action passes gradient through agent i's own action only (MADDPG, Lowe et al. 2017:
     ``grad_{theta_i} J = E[grad_{theta_i} pi_i(o_i) grad_{a_i} Q_i(s, a_1..a_n)]``, the
     other agents' actions given).
     """
@@ -83,12 +83,13 @@ class GlobalStateJointAction(CriticInputBuilder):
         state = self.context(td)
         action = td.get(ACTION)
         n = self.n
-        if action.requires_grad and self.own_action_gradient:
+        if self.own_action_gradient:
             # MADDPG's actor gradient: Q_i climbs dQ_i/da_i with the others' actions held
             # fixed. Row i carries the same values as the joint action, but only its own slot
             # keeps the graph, so actor j gets no gradient from Q_i (i != j). Summing all n
             # critics through one shared joint action would give actor i every critic's
-            # gradient, (n - 1)/n of it from the other agents' critics.
+            # gradient, (n - 1)/n of it from the other agents' critics. On actions without a
+            # graph (the critic's step, the target) it is the joint action, value for value.
             eye = torch.eye(n, dtype=action.dtype, device=action.device).unsqueeze(-1)
             fixed = action.detach().unsqueeze(-3)  # (*B, 1, n, act)
             joint = (fixed + eye * (action.unsqueeze(-3) - fixed)).flatten(-2)  # (*B, n, n*act)
@@ -137,8 +138,9 @@ class AgentGlobalState(CriticInputBuilder):
     def build(self, td):
         obs, state, action = td.get(OBS), td.get("state"), td.get(ACTION)
         n = self.n
-        rest = action.detach() if action.requires_grad else action
-        rest = gather_others(rest, n).flatten(-2)  # (*B, n, (n-1) act), j != i in index order
+        # (*B, n, (n-1) act), j != i in index order; given, so the actor step climbs
+        # dQ_i/da_i alone
+        rest = gather_others(action.detach(), n).flatten(-2)
         s = state.unsqueeze(-2).expand(*state.shape[:-1], n, state.shape[-1])
         return torch.cat([obs, action, s, rest], -1)
 
