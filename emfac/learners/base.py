@@ -128,7 +128,7 @@ class OffPolicyLearner(Learner):
         self.loss = LOSSES.get_or_raise(cfg.algo.loss)(actor, qvalue, info["action_spec"], cfg)
         self.loss_module = self.loss.module  # registered: its parameters are this learner's
         self.target_updater = SoftUpdate(self.loss.module, tau=float(cfg.trainer.tau))
-        self.actor_opt = self.make_actor_optimizer(actor)
+        self.actor_opt = make_optimizer(self.loss.actor_params, cfg.trainer.actor_lr)
         self.critic_opt = make_optimizer(self.loss.critic_params, cfg.trainer.critic_lr)
         self.optimizers = {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
 
@@ -136,9 +136,6 @@ class OffPolicyLearner(Learner):
         if list(cfg.algo.aux_losses):
             raise RecipeError(f"recipe {cfg.recipe!r}: the {cfg.algo.name} learner has no "
                               f"auxiliary losses (algo.aux_losses={list(cfg.algo.aux_losses)})")
-
-    def make_actor_optimizer(self, actor):
-        return make_optimizer(self.loss.actor_params, self.cfg.trainer.actor_lr)
 
     def update(self, td) -> dict:
         loss_critic = gradient_step(self.loss.value_loss(td), self.critic_opt,

@@ -26,14 +26,14 @@ class HALearner(OffPolicyLearner):
     losses = ("td3", "ddpg", "td3_team", "ddpg_team")
     actor_updates = ("sequential", "sequential_fixed")
 
-    def make_actor_optimizer(self, actor):
-        cfg = self.cfg
+    def __init__(self, info: dict, cfg, actor):
+        super().__init__(info, cfg, actor)
         self.actor_update = SequentialActorUpdate(
-            actor, self.loss, self.info["n_agents"], float(cfg.trainer.actor_lr),
+            actor, self.loss, info["n_agents"], float(cfg.trainer.actor_lr),
             action_penalty=float(cfg.algo.action_penalty), max_grad_norm=self.max_grad_norm,
             fixed_order=cfg.algo.actor_update == "sequential_fixed",
             mask_done_agents=bool(cfg.algo.mask_done_agents))
-        return self.actor_update.optimizer
+        self.actor_opt = self.optimizers["actor_opt"] = self.actor_update.optimizer
 
     def actor_step(self, td):
         return self.actor_update(td)

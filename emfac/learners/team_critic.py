@@ -61,10 +61,7 @@ def team_qvalue(qvalue, cfg):
         raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global or "
                           f"global_obs (the same input for every agent), got "
                           f"{cfg.algo.critic_input!r}")
-    # one critic for the team: every actor follows dQ/da_i of that one Q, so the actor step
-    # keeps the gradient of every slot of the joint action (MADDPG's per-critic masking is
-    # for one critic per agent)
-    builder.own_action_gradient = False
+    builder = builder.for_team_critic()
     head = TeamHead(builder.out_dim, list(cfg.algo.hidden), cfg.algo.activation,
                     input_norm=bool(cfg.algo.input_norm), init=cfg.algo.init)
     return TensorDictSequential(builder, TensorDictModule(head, [CRITIC_INPUT], [TEAM_VALUE]))

@@ -71,9 +71,15 @@ class GlobalStateJointAction(CriticInputBuilder):
     def __init__(self, info: dict, own_action_gradient: bool = True):
         super().__init__()
         self.in_keys = ["state", ACTION]
-        self.n = info["n_agents"]
+        self.info, self.n = info, info["n_agents"]
         self.own_action_gradient = own_action_gradient  # False for one team critic (HARL)
         self.out_dim = info["state_dim"] + self.n * info["action_dim"]
+
+    def for_team_critic(self) -> GlobalStateJointAction:
+        """This input for HARL's one team critic, a new builder: every actor follows dQ/da_i
+        of that one Q, so the actor step keeps the gradient of every slot of the joint action
+        (MADDPG's per-critic masking is for one critic per agent)."""
+        return type(self)(self.info, own_action_gradient=False)
 
     def context(self, td) -> torch.Tensor:
         """What every critic sees besides the joint action: ``(*B, out_dim - n * act_dim)``."""
