@@ -265,21 +265,28 @@ def _sweep_point(setting: str, defaults: dict) -> tuple | None:
     return tuple(float(point[k]) for k in SWEEP_KEYS)
 
 
-def sensitivity_block(groups, stats, budget, scale=SWEEP_SCALE) -> str:
-    """The paper's sensitivity sweep at ``scale``: the high-level dimension at k =
-    ``SWEEP_RATE`` and the attention rate k at dimension ``SWEEP_DIM`` (``BUDGETS[budget]``'s
-    dims and rates), each point against the recipe's own setting."""
+def sweep_runs(groups, scale=SWEEP_SCALE) -> tuple[dict, tuple]:
+    """``({(dim, k): EMFAC's runs there, by seed}, the recipe's own (dim, k))`` at ``scale``."""
     from .job_store import training_config
 
     base = training_config(f"emfac_{scale}v{scale}", ())
     defaults = {k: base[k] for k in SWEEP_KEYS}
-    own = _sweep_point("default", defaults)
-    at = defaultdict(list)  # (dim, k) -> EMFAC's runs at that point
+    at = defaultdict(list)
     for (s, algo, setting), rs in groups.items():
         point = _sweep_point(setting, defaults) if (s, algo) == (scale, "emfac") else None
         if point is not None:
             at[point] += rs
-    ref = _succ(sorted(at[own], key=lambda r: r["seed"]))
+    for rs in at.values():
+        rs.sort(key=lambda r: r["seed"])
+    return at, _sweep_point("default", defaults)
+
+
+def sensitivity_block(groups, stats, budget, scale=SWEEP_SCALE) -> str:
+    """The paper's sensitivity sweep at ``scale``: the high-level dimension at k =
+    ``SWEEP_RATE`` and the attention rate k at dimension ``SWEEP_DIM`` (``BUDGETS[budget]``'s
+    dims and rates), each point against the recipe's own setting."""
+    at, own = sweep_runs(groups, scale)
+    ref = _succ(at[own])
     b = BUDGETS[budget]
     parts = []
     for title, points in (
@@ -289,7 +296,7 @@ def sensitivity_block(groups, stats, budget, scale=SWEEP_SCALE) -> str:
              [(float(SWEEP_DIM), float(k)) for k in b["rates"]])):
         lines = []
         for point in points:
-            rs = sorted(at.get(point, []), key=lambda r: r["seed"])
+            rs = at.get(point, [])
             v = _succ(rs)
             shown = f"{point[0]:g}" if title.startswith("high") else f"{point[1]:g}"
             # the recipe's own point is the defaults table's row: the same bootstrap
@@ -402,6 +409,9 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
         "ablation": ablation_block(groups, stats, budget),
         "sensitivity": sensitivity_block(groups, stats, budget),
     }
+    from .claims import claims_block  # it reads this module's helpers
+
+    blocks["claims"] = claims_block(groups, stats, budget)
     return blocks, rows, groups
 
 
