@@ -7,7 +7,7 @@ import pytest
 
 from emfac.experiments import ExperimentError, runner
 from emfac.experiments.job_store import CODE_PATHS, Job, code_changes, code_status
-from emfac.experiments.store_report import _runs
+from emfac.experiments.store_tables import _runs
 
 
 def _git(root: Path, *args):

@@ -81,7 +81,7 @@ def test_a_setting_is_named_by_what_it_changes_not_by_how_it_is_spelt():
 
 
 def test_a_sensitivity_point_is_read_from_what_the_setting_changes():
-    from emfac.experiments.store_report import _sweep_point
+    from emfac.experiments.store_tables import _sweep_point
 
     dim, rate = "algo.emfac.high_action_dim", "algo.emfac.attention_rate"
     defaults = {dim: 4, rate: 0.3}

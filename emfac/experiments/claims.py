@@ -23,7 +23,7 @@ import numpy as np
 
 from .learning import PAPER_ALGOS
 from .stats import verdict
-from .store_report import (
+from .store_tables import (
     ABLATION_NAMES,
     PAPER_ABLATION,
     PAPER_ORDERINGS,
