@@ -78,3 +78,21 @@ def test_a_dirty_tree_trains_nothing_unless_allowed(tmp_path, monkeypatch):
     assert not list((tmp_path / "jobs").glob("*.json"))
     # nothing to train: what the store holds is drawn from any tree
     assert runner.run_jobs([job], tmp_path / "jobs", train=False, progress=False) == []
+
+
+def test_clean_only_draws_no_result_whose_code_is_not_its_commits(tmp_path):
+    import json
+
+    from emfac.experiments.job_store import make_job, training_config
+
+    store = tmp_path / "jobs"
+    store.mkdir()
+    overrides = ("trainer.total_frames=8", "seed=0")
+    job = make_job("itd3_2v2", 0, overrides)
+    config = training_config("itd3_2v2", overrides)
+    (store / f"{job.key}.json").write_text(json.dumps(  # adopted: its code is unrecorded
+        {"key": job.key, "recipe": "itd3_2v2", "seed": 0, "overrides": list(overrides),
+         "config": config, "provenance": {"adopted": "a legacy result"}}))
+    drawn = runner.run_jobs([job], store, train=False, progress=False)
+    assert [r["key"] for r in drawn] == [job.key]
+    assert runner.run_jobs([job], store, train=False, progress=False, clean_only=True) == []
