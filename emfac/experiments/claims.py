@@ -90,15 +90,21 @@ def _metric(rs, key):
     return [r[key] for r in rs]
 
 
-def _best_rows(groups, stats, budget, key: str, shown: str) -> list[list]:
-    """EMFAC against every baseline at each scale, on ``key`` (higher is better)."""
-    lines = []
+def _emfac_and_baselines(groups):
+    """``(scale, EMFAC's runs, {baseline: its runs})`` at each scale that has both, at the
+    defaults."""
     for scale in SCALES:
         em = groups.get((scale, "emfac", "default"), [])
         others = {a: groups[(scale, a, "default")] for a in BASELINES
                   if (scale, a, "default") in groups}
-        if not em or not others:
-            continue
+        if em and others:
+            yield scale, em, others
+
+
+def _best_rows(groups, stats, budget, key: str, shown: str) -> list[list]:
+    """EMFAC against every baseline at each scale, on ``key`` (higher is better)."""
+    lines = []
+    for scale, em, others in _emfac_and_baselines(groups):
         ps = {a: stats.improvement(f"{budget}/{scale}/emfac>{a}/{key}", _metric(em, key),
                                    _metric(rs, key)) for a, rs in others.items()}
         verdicts = {a: _one_way(p) for a, p in ps.items()}
@@ -140,12 +146,7 @@ def _trend_rows(groups, stats, budget) -> list[list]:
 def _collision_rows(groups, stats, budget) -> list[list]:
     """EMFAC colliding least of the learners at each scale."""
     lines = []
-    for scale in SCALES:
-        em = groups.get((scale, "emfac", "default"), [])
-        others = {a: groups[(scale, a, "default")] for a in BASELINES
-                  if (scale, a, "default") in groups}
-        if not em or not others:
-            continue
+    for scale, em, others in _emfac_and_baselines(groups):
         neg = [-c for c in _metric(em, "collision_rate")]
         ps = {a: stats.improvement(f"{budget}/{scale}/emfac<{a}/collisions", neg,
                                    [-c for c in _metric(rs, "collision_rate")])
