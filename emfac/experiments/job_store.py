@@ -150,7 +150,7 @@ def code_changes(root: Path = _ROOT) -> dict:
 def code_status(result: dict) -> str:
     """``clean`` (trained from its recorded commit), ``dirty`` (from a tree whose code differed
     from it; results stored before the code diff was recorded count when any tracked file
-    differed) or ``unrecorded`` (adopted or added by hand: the code version is not known)."""
+    differed, their ``dirty`` then being the whole tree's) or ``unrecorded`` (adopted or added by hand: the code version is not known)."""
     prov = result.get("provenance") or {}
     if "adopted" in prov or "added_from" in prov or not prov.get("commit"):
         return "unrecorded"
@@ -167,8 +167,6 @@ def provenance() -> dict:
     import torch
     import torchrl
 
-    git = _git
-
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -177,10 +175,12 @@ def provenance() -> dict:
                 break
     except OSError:
         pass
+    changes = code_changes()
     return {
-        "commit": git("rev-parse", "HEAD") or None,
-        "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
-        "code_changes": code_changes(),
+        "commit": _git("rev-parse", "HEAD") or None,
+        # the code, not the tree: the job store's own result files change as a grid runs
+        "dirty": bool(changes["files"]),
+        "code_changes": changes,
         "torch": torch.__version__, "torchrl": torchrl.__version__,
         "tensordict": tensordict.__version__, "python": platform.python_version(),
         "cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(),
