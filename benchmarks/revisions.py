@@ -15,9 +15,10 @@ Cases: ``update`` times one gradient update (``Trainer.update`` on replay sample
 same seeded rollout) of ITD3 at 5v5 and 20v20 and of EMFAC at 20v20, while E_a and f_att
 train and once they are frozen (``algo.emfac.freeze_after=0``); ``large`` the same at 50 per
 side (ITD3, EMFAC training and frozen); ``env`` times the batched environment step at 50 per
-side and batch 256, every fault off, with random actions. ``--this`` adds overrides to this
-checkout's side only (``trainer.precision=bfloat16``: this checkout's cheaper update against
-the revision's as it was). The children use only what every revision has (``compose``,
+side and batch 256, every fault off, with random actions. Each side runs its recipes as they
+are, so the ``large`` cases set this checkout's 50v50 default (bfloat16) against the
+revision's. ``--this`` adds overrides to this checkout's side only
+(``trainer.precision=float32``: this checkout's float32 update against the revision's). The children use only what every revision has (``compose``,
 ``Trainer``, ``PerimeterDefenseEnv``).
 """
 from __future__ import annotations

@@ -48,6 +48,7 @@ PAPER_OVERRIDES = (
     "trainer.learning_starts=2560", "trainer.init_random_frames=2560",
     "algo.exploration_noise=0.1", "algo.policy_noise=0.2", "algo.noise_clip=0.5",
     "env.kwargs.action_repeat=1", "env.kwargs.obs_turn_rate=false",
+    "trainer.precision=float32",  # the scale files from 30 per side on set bfloat16
 )
 # and where an algorithm's own recipe differs from the paper
 PAPER_ALGO_OVERRIDES = {

@@ -89,12 +89,23 @@ def test_paper_hyperparameters_are_one_override_away(algo):
     assert (a.share_params, a.type_input) == (False, "scalar")
     default = compose(f"{algo}_10v10")
     changed = {o.split("=")[0] for o in paper_overrides(algo)}
-    for key in changed:
+    for key in changed - {"trainer.precision"}:  # float32 up to 20 per side already
         assert OmegaConf.select(default, key) != OmegaConf.select(cfg, key), key
     assert cfg.env.kwargs.action_repeat == 1
     assert cfg.algo.critic_input == "global" and cfg.algo.action_penalty == 0
     if algo in ("haddpg", "hatd3"):  # HARL's one team critic
         assert cfg.algo.loss == ("td3_team" if algo == "hatd3" else "ddpg_team")
+
+
+@pytest.mark.parametrize("algo", ["itd3", "emfac_wo_emf"])
+def test_bfloat16_from_30_per_side_on_and_paper_true_keeps_float32(algo):
+    for n in (5, 10, 20):
+        assert compose(f"{algo}_{n}v{n}").trainer.precision == "float32"
+    for n in (30, 50, 100):
+        assert compose(f"{algo}_{n}v{n}").trainer.precision == "bfloat16"
+        assert compose(f"{algo}_{n}v{n}", ["paper=true"]).trainer.precision == "float32"
+        assert compose(f"{algo}_{n}v{n}", ["trainer.precision=float32"]).trainer.precision \
+            == "float32"
 
 
 @pytest.mark.parametrize("algo", ["itd3", "hatd3", "emfac"])
