@@ -68,4 +68,4 @@ def test_the_claims_table_reads_the_groups_it_is_given():
     least = next(line for line in table.splitlines() if "EMFAC collides least at 5v5" in line)
     assert "fails (itd3 collide less)" in least
     assert "not trained" in table  # the ablation's variants have no runs here
-    assert "not run" in table and "scale=50" in table
+    assert "not run" in table and "'scales=[50]'" in table

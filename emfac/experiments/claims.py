@@ -25,9 +25,11 @@ from .learning import PAPER_ALGOS
 from .stats import verdict
 from .store_tables import (
     ABLATION_NAMES,
+    GRID_COMMAND,
     PAPER_ABLATION,
     PAPER_ORDERINGS,
     SCALES,
+    SCALING_ALGOS,
     SCRIPTED,
     SWEEP_SCALE,
     _iqm_cell,
@@ -126,10 +128,9 @@ def _best_rows(groups, stats, budget, key: str, shown: str) -> list[list]:
 def _trend_rows(groups, stats, budget) -> list[list]:
     """EMFAC's success falling and its collisions rising from each scale to the next."""
     lines = []
-    for a, b in itertools.pairwise(SCALES):
-        ra, rb = (groups.get((s, "emfac", "default"), []) for s in (a, b))
-        if not ra or not rb:
-            continue
+    present = [s for s in SCALES if groups.get((s, "emfac", "default"))]
+    for a, b in itertools.pairwise(present):
+        ra, rb = (groups[(s, "emfac", "default")] for s in (a, b))
         for key, what, xs, ys in (
                 ("success_rate", f"success falls from {a}v{a} to {b}v{b}", ra, rb),
                 ("collision_rate", f"collisions rise from {a}v{a} to {b}v{b}", rb, ra)):
@@ -260,12 +261,14 @@ def claims_block(groups, stats, budget) -> str:
              *_ablation_rows(groups, stats, budget), *_sensitivity_rows(groups, stats, budget),
              *_overhead_rows(groups)]
     for scale in LARGE_SCALES:
-        algos = "emfac,emfac_wo_emf,emfac_wo_att_s,mtmfac,itd3"
+        runs = {a: len(groups.get((scale, a, "default"), [])) for a in SCALING_ALGOS}
+        if min(runs.values()) >= 3:
+            continue
+        have = ", ".join(f"{a} {k}" for a, k in runs.items() if k)
         lines.append([f"the main results and the ablation at {scale}v{scale}", "figure",
-                      (f"not run: `emfac experiment ablation budget=local scale={scale} "
-                       f"jobs=results/jobs` and `emfac experiment main_results budget=local "
-                       f"'scales=[{scale}]' 'algos=[{algos}]' jobs=results/jobs`"),
-                      "-", "not run", "-"])
+                      (f"{'partly run (' + have + ' runs)' if have else 'not run'}: "
+                       f"`{GRID_COMMAND.format(scale=scale)}` (3 seeds each)"),
+                      "-", "partly run" if have else "not run", "-"])
     rest = [[claim, paper, f"not a training run: {command}", "-", "-", "-"]
             for claim, paper, command in ELSEWHERE]
     return _table(header, [*lines, *rest])

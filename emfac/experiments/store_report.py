@@ -36,6 +36,7 @@ from .learning import ABLATION_ALGOS, BUDGETS, PAPER_ALGOS, SWEEP_DIM, SWEEP_RAT
 from .levers import OBSERVATIONS
 from .registry import ExperimentError, experiment
 from .report import pyplot, save_png, write_csv, write_markdown
+from .scaling import plot_scaling, scaling_block
 from .stats import Stats, verdict
 from .store_reading import CONTROLS, fill_blocks, read_store, rows_of
 from .store_tables import (
@@ -315,6 +316,7 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
         "observation": observation_block(groups),
         "ablation": ablation_block(groups, stats, budget),
         "sensitivity": sensitivity_block(groups, stats, budget),
+        "scaling": scaling_block(groups, stats, budget),
     }
     blocks["claims"] = claims_block(groups, stats, budget)
     return blocks, rows, groups
@@ -344,6 +346,7 @@ def report(cfg, out: Path) -> None:
     if cfg.figures:
         Path(cfg.figures).mkdir(parents=True, exist_ok=True)
         plot_curves(groups, Path(cfg.figures) / "results_curves.png")
+        plot_scaling(groups, Stats(int(cfg.reps)), cfg.budget, Path(cfg.figures) / "scaling.png")
     if cfg.docs:
         from emfac.run_files import atomic_write
 

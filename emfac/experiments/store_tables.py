@@ -14,7 +14,13 @@ import numpy as np
 from .learning import ABLATION_ALGOS, PAPER_ALGOS
 from .report import markdown_table
 
-SCALES = (5, 10, 20)
+SCALES = (5, 10, 20, 30, 50, 100)
+
+
+# The learners of the paper's grid at 30 and 50 per side, and the command that trains it
+SCALING_ALGOS = ("emfac", "emfac_wo_emf", "emfac_wo_att_s", "mtmfac", "itd3")
+GRID_COMMAND = ("emfac experiment main_results budget=local 'scales=[{scale}]' "
+                f"'algos=[{','.join(SCALING_ALGOS)}]' jobs=results/jobs")
 
 
 REFERENCES = ("planner", "planner_obs", "dagger")  # above the learners; rule_based below
