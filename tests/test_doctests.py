@@ -8,7 +8,7 @@ MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "perimeter_defe
            "emfac.modules.neighbourhood", "emfac.evaluate",
            "emfac.losses.imitation", "emfac.extras", "emfac.recipes",
            "emfac.experiments.store_reading", "emfac.experiments.claims", "emfac.experiments.store_tables",
-           "emfac.experiments.scaling", "emfac.modules.critic_inputs",
+           "emfac.experiments.scaling", "emfac.experiments.prose_check", "emfac.modules.critic_inputs",
            "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval",
            "emfac.trainer", "emfac.learners.base", "emfac.learners.hatd3", "emfac.learners.emfac",
            "emfac.learners.dagger", "emfac.losses.td3", "emfac.replay",

@@ -10,6 +10,7 @@ import pytest
 
 from emfac.experiments import ExperimentError
 from emfac.experiments.job_store import training_config
+from emfac.experiments.prose_check import drawn_numbers, reading_text, undrawn_numbers
 from emfac.experiments.stats import Stats
 from emfac.experiments.store_reading import fill_blocks, read_store, setting_of
 from emfac.experiments.store_report import doc_files, make_report
@@ -19,8 +20,13 @@ STORE = ROOT / "results" / "jobs"
 LOCAL = ("eval.every_frames=40960", "trainer.total_frames=393216")
 
 
-def test_the_docs_tables_are_regenerated_from_the_store_byte_for_byte():
-    blocks, rows, _ = make_report(STORE)
+@pytest.fixture(scope="module")
+def committed_report():
+    return make_report(STORE)
+
+
+def test_the_docs_tables_are_regenerated_from_the_store_byte_for_byte(committed_report):
+    blocks, rows, _ = committed_report
     assert rows, "the committed store has fresh results"
     filled = []
     for md in doc_files(ROOT / "docs"):
@@ -34,6 +40,51 @@ def test_the_docs_tables_are_regenerated_from_the_store_byte_for_byte():
     results = (ROOT / "docs" / "results.md").read_text()
     for name in ("defaults", "levers", "ablation", "sensitivity", "store"):
         assert f"<!-- report:{name} -->" in results
+
+
+# the sections of docs/results.md whose numbers come from the command they give, not from
+# the job store: the game theory, the analysis of one trained EMFAC, the other environments
+NOT_FROM_THE_STORE = ("## Section V's game-theory and analysis experiments",
+                      "## Other environments")
+
+
+def _sections(markdown: str) -> dict[str, str]:
+    """``{heading: its text}`` per ``## `` section (the text above the first: ``""``)."""
+    parts, heading = {"": []}, ""
+    for line in markdown.splitlines():
+        if line.startswith("## "):
+            heading = line
+            parts[heading] = []
+        parts[heading].append(line)
+    return {h: "\n".join(lines) for h, lines in parts.items()}
+
+
+def test_every_number_in_a_reading_is_one_the_report_drew(committed_report):
+    blocks, rows, _ = committed_report
+    drawn = drawn_numbers(blocks, rows)
+    readings = {f"docs/results.md {h or '(top)'}": text for h, text in
+                _sections((ROOT / "docs" / "results.md").read_text()).items()
+                if h not in NOT_FROM_THE_STORE}
+    readings["docs/claims.md"] = (ROOT / "docs" / "claims.md").read_text()
+    readme = (ROOT / "README.md").read_text()
+    end = readme.index("<!-- /report:headline -->")
+    # the headline's reading: the README down to the paragraph after the headline block
+    readings["README.md (headline)"] = readme[:readme.index("\n\n", readme.index("\n\n", end) + 2)]
+    assert "<!-- report:headline -->" in readings["README.md (headline)"]
+    undrawn = {name: bad for name, text in readings.items()
+               if (bad := undrawn_numbers(reading_text(text), drawn))}
+    assert not undrawn, f"numbers the report did not draw: {undrawn}"
+
+
+def test_the_prose_check_finds_a_number_that_was_not_drawn(committed_report):
+    blocks, rows, _ = committed_report
+    drawn = drawn_numbers(blocks, rows)
+    iqm = blocks["defaults"].split("\n| emfac | ")[1].split(" | ")[1].split()[0]  # EMFAC 5v5
+    assert not undrawn_numbers(f"EMFAC ends at {iqm}, about {float(iqm):.2f}.", drawn)
+    assert undrawn_numbers(f"EMFAC ends at {iqm}, or 0.1234567.", drawn) == ["0.1234567"]
+    # a number in a block, in code or in a table row is not a reading's
+    assert reading_text("<!-- report:x -->\n0.123\n<!-- /report:x -->\n`0.456`\n"
+                        "| 0.789 |\n").strip() == ""
 
 
 def _copy(names, store):
