@@ -266,7 +266,7 @@ def claims_block(groups, stats, budget) -> str:
             continue
         have = ", ".join(f"{a} {k}" for a, k in runs.items() if k)
         lines.append([f"the main results and the ablation at {scale}v{scale}", "figure",
-                      (f"{'partly run (' + have + ' runs)' if have else 'not run'}: "
+                      (f"{'partly run (runs: ' + have + ')' if have else 'not run'}: "
                        f"`{GRID_COMMAND.format(scale=scale)}` (3 seeds each)"),
                       "-", "partly run" if have else "not run", "-"])
     rest = [[claim, paper, f"not a training run: {command}", "-", "-", "-"]
