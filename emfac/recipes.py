@@ -41,15 +41,20 @@ SCALE_RE = re.compile(r"^(\d+)v(\d+)(?:_([a-z]+))?$")
 DEFAULT_SCALE = "5v5"
 
 
-# The paper's settings where the defaults differ (docs/learning.md has why each differs):
-# ``emfac train <recipe> <these>`` trains with the paper's hyperparameter table and networks.
-PAPER_OVERRIDES = (
-    "algo.share_params=false", "algo.type_input=scalar", "trainer.tau=0.005",
-    "trainer.learning_starts=2560", "trainer.init_random_frames=2560",
-    "algo.exploration_noise=0.1", "algo.policy_noise=0.2", "algo.noise_clip=0.5",
-    "env.kwargs.action_repeat=1", "env.kwargs.obs_turn_rate=false",
-    "trainer.precision=float32",  # the scale files from 30 per side on set bfloat16
-)
+# The paper's settings where the defaults differ (docs/learning.md has why each differs), in
+# the groups and the order in which the walk from the paper to the defaults takes them back
+# (``paper_walk``): ``emfac train <recipe> <these>`` trains with the paper's hyperparameter
+# table and networks.
+PAPER_GROUPS = {
+    "networks": ("algo.share_params=false", "algo.type_input=scalar"),
+    "target_lag": ("trainer.tau=0.005",),
+    "warm_up": ("trainer.learning_starts=2560", "trainer.init_random_frames=2560"),
+    "noise": ("algo.exploration_noise=0.1", "algo.policy_noise=0.2", "algo.noise_clip=0.5"),
+    "action_repeat": ("env.kwargs.action_repeat=1",),
+    "turn_rate": ("env.kwargs.obs_turn_rate=false",),
+    "precision": ("trainer.precision=float32",),  # the scale files from 30 per side on set
+}                                                 # bfloat16
+PAPER_OVERRIDES = tuple(o for group in PAPER_GROUPS.values() for o in group)
 # and where an algorithm's own recipe differs from the paper
 PAPER_ALGO_OVERRIDES = {
     "maddpg": ("algo.critic_input=global", "algo.action_penalty=0.0"),
@@ -59,6 +64,24 @@ PAPER_ALGO_OVERRIDES = {
     **{algo: ("algo.emfac.critic_own_action=high_level",)
        for algo in ("emfac", "emfac_wo_att_s", "emfac_wo_att_a", "emfac_wo_att_as")},
 }
+
+
+def paper_walk(algo: str) -> list[tuple[str, tuple[str, ...]]]:
+    """The walk from the paper's settings to ``algo``'s defaults: ``[(step, overrides)]``,
+    from ``("paper", paper_overrides(algo))`` to ``(<last group>, ())``, the recipe as it
+    is. Each step gives one group of ``PAPER_GROUPS`` (then the algorithm's own,
+    ``PAPER_ALGO_OVERRIDES``) the defaults' values back, in that order.
+
+    >>> [name for name, _ in paper_walk("emfac")][:3]
+    ['paper', 'networks', 'target_lag']
+    >>> paper_walk("emfac")[-1]
+    ('algorithm', ())
+    """
+    groups = [*PAPER_GROUPS.items(), ("algorithm", PAPER_ALGO_OVERRIDES.get(algo, ()))]
+    groups = [(name, group) for name, group in groups if group]
+    return [("paper", paper_overrides(algo))] + [
+        (name, tuple(o for _, later in groups[k + 1:] for o in later))
+        for k, (name, _) in enumerate(groups)]
 
 
 def paper_overrides(algo: str) -> tuple[str, ...]:

@@ -141,6 +141,32 @@ def levers(cfg, out: Path) -> None:
                                                 "![levers](levers.png)", missing))
 
 
+@experiment("walk", {"algo": "emfac", "scale": 5, "seeds": [0, 1]})
+def walk(cfg, out: Path) -> None:
+    """From ``paper=true`` to the recipe's defaults, one group of differences at a time
+    (``emfac.recipes.paper_walk``): success and collisions per step.
+
+    ``algo``, ``scale`` and ``seeds`` pick the walk; its last step is the recipe as it is,
+    main_results' job, so the stored default runs are reused.
+    """
+    from .walk import walk_jobs
+
+    steps = walk_jobs(str(cfg.algo), int(cfg.scale), list(cfg.seeds), cfg.budget)
+    jobs = [j for _, js in steps for j in js]
+    results, missing = _run(cfg, jobs, out)
+    have = {r["key"]: r for r in results}
+    rows = [{"step": k, "what": name, "seed": j.tags["seed"],
+             **{m: have[j.key].get(m) for m in ("success_rate", "collision_rate")}}
+            for k, (name, js) in enumerate(steps) for j in js if j.key in have]
+    write_csv(out / "walk.csv", rows or [{"step": ""}])
+    lines = "\n".join(f"- {k} {name}: " + (", ".join(
+        f"{have[j.key]['success_rate']:.3f}" for j in js if j.key in have) or "not trained")
+        for k, (name, js) in enumerate(steps))
+    write_markdown(out / "summary.md", f"# The walk from the paper to the defaults "
+                   f"({cfg.algo}, {cfg.scale}v{cfg.scale})\n\nSuccess per seed:\n\n{lines}\n"
+                   + ("\nMissing: " + ", ".join(missing) + "\n" if missing else ""))
+
+
 # What the observation hides: the reference planners on what each observation carries
 OBSERVATIONS = {
     "paper": ("env.kwargs.obs_turn_rate=false",),

@@ -33,7 +33,7 @@ import numpy as np
 from .claims import claims_block
 from .job_store import code_status
 from .learning import ABLATION_ALGOS, BUDGETS, PAPER_ALGOS, SWEEP_DIM, SWEEP_RATE
-from .levers import OBSERVATIONS
+from .levers import LEVERS, OBSERVATIONS
 from .registry import ExperimentError, experiment
 from .report import pyplot, save_png, write_csv, write_markdown
 from .scaling import plot_scaling, scaling_block
@@ -59,6 +59,7 @@ from .store_tables import (
     _table,
     sweep_runs,
 )
+from .walk import plot_walk, walk_block, walk_keys
 
 # --- the blocks -------------------------------------------------------------------------------
 
@@ -110,10 +111,13 @@ def by_type_block(groups) -> str:
 def levers_block(groups, stats, budget) -> str:
     """Every setting other than the default, against the same algorithm's default."""
     lines = []
+    walk = walk_keys(budget)
     for (scale, algo, setting), rs in sorted(
             groups.items(), key=lambda g: (g[0][0], _order(g[0][1]), g[0][2])):
         if setting == "default" or algo in SCRIPTED or (  # the sweep has its own block
                 (scale, algo) == (SWEEP_SCALE, "emfac") and _sweep_overrides(setting)):
+            continue
+        if all(r["key"] in walk for r in rs) and setting not in LEVERS:  # the walk's own
             continue
         base = groups.get((scale, algo, "default"), [])
         v, b = _succ(rs), _succ(base)
@@ -317,6 +321,7 @@ def make_report(store: Path, budget: str = "local", reps: int = 1000):
         "ablation": ablation_block(groups, stats, budget),
         "sensitivity": sensitivity_block(groups, stats, budget),
         "scaling": scaling_block(groups, stats, budget),
+        "walk": walk_block(rows, stats, budget),
     }
     blocks["claims"] = claims_block(groups, stats, budget)
     return blocks, rows, groups
@@ -347,6 +352,7 @@ def report(cfg, out: Path) -> None:
         Path(cfg.figures).mkdir(parents=True, exist_ok=True)
         plot_curves(groups, Path(cfg.figures) / "results_curves.png")
         plot_scaling(groups, Stats(int(cfg.reps)), cfg.budget, Path(cfg.figures) / "scaling.png")
+        plot_walk(rows, Stats(int(cfg.reps)), cfg.budget, Path(cfg.figures) / "walk.png")
     if cfg.docs:
         from emfac.run_files import atomic_write
 
