@@ -42,16 +42,21 @@ def walk_jobs(algo: str, scale: int, seeds, budget: str) -> list[tuple[str, list
     return out
 
 
+def _known_seeds(budget: str) -> range:
+    """Every seed the budget's grids train, so a stored run of any of them is found."""
+    return range(max(BUDGETS[budget]["sweep_seeds"] + BUDGETS[budget]["seeds"]) + 1)
+
+
 def walk_keys(budget: str, algo: str = WALK_ALGO, scale: int = WALK_SCALE) -> set[str]:
     """The job keys of every step of the walk, for every seed the budget's grid knows."""
-    seeds = range(max(BUDGETS[budget]["sweep_seeds"] + BUDGETS[budget]["seeds"]) + 1)
+    seeds = _known_seeds(budget)
     return {j.key for _, jobs in walk_jobs(algo, scale, seeds, budget) for j in jobs}
 
 
 def walk_steps(rows, budget, algo=WALK_ALGO, scale=WALK_SCALE) -> list[tuple[str, list]]:
     """``[(step, its stored rows by seed)]`` from the report's fresh ``rows``."""
     by_key = {r["key"]: r for r in rows if r["budget"] == budget}
-    seeds = range(max(BUDGETS[budget]["sweep_seeds"] + BUDGETS[budget]["seeds"]) + 1)
+    seeds = _known_seeds(budget)
     return [(name, [by_key[j.key] for j in jobs if j.key in by_key])
             for name, jobs in walk_jobs(algo, scale, seeds, budget)]
 
