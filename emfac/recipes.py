@@ -353,6 +353,12 @@ def validate(cfg: DictConfig) -> None:
          f"trainer.n_step must be an integer >= 1, got {t.n_step!r}")
     n = cfg.env.n_defenders
     need(isinstance(n, int) and n >= 1, f"env.n_defenders must be a positive integer, got {n!r}")
+    rows, most = t.agent_rows, t.batch_size * n
+    need(rows is None or (isinstance(rows, int) and not isinstance(rows, bool)
+                          and 0 < rows <= most and rows % n == 0),
+         f"trainer.agent_rows must be null or a multiple of env.n_defenders ({n}) from {n} "
+         f"to the {most} (frame, agent) rows a minibatch holds (trainer.batch_size="
+         f"{t.batch_size} x {n}), got {rows!r}")
     E = cfg.env.num_envs
     need(isinstance(E, int) and E >= 1, f"env.num_envs must be a positive integer, got {E!r}")
     need(t.frames_per_batch % E == 0,

@@ -66,6 +66,9 @@ trainer:
   learning_starts: 20480     # no update before the buffer holds this many frames (about two
                              # games per environment: captures and ends are in the buffer)
   batch_size: 256
+  agent_rows: null           # null: every agent of every sampled frame enters the critic and
+                             # actor losses; R: R (frame, agent) rows, R / n frames per agent
+                             # (a multiple of n, at most batch_size x n; docs/trainer.md)
   buffer_size: 100000
   replay_obs_dtype: float32  # float32 | float16: the replay's stored observations (returned as
                              # float32; float16 halves the replay, emfac/replay.py)

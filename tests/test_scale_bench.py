@@ -20,3 +20,17 @@ def test_precisions_of_a_case_share_their_flops_and_the_block_gives_their_ratio(
     lines = [line for line in block.splitlines() if line.startswith("| 2 | itd3 |")]
     assert lines[0].split(" | ")[5] == "-"
     assert lines[1].split(" | ")[5] == f"{fp32['ms'] / bf16['ms']:.2f}"
+
+
+def test_agent_rows_rows_are_timed_beside_every_row_and_the_block_gives_their_ratio():
+    from benchmarks import agent_rows_bench
+
+    rows = agent_rows_bench.measure(2, "itd3", fractions=(0.5, 0.25), rounds=1)
+    assert [r["agent_rows"] for r in rows] == [None, 256, 128]  # batch_size 256 x 2 agents
+    assert [r["rows_share"] for r in rows] == [1.0, 0.5, 0.25]
+    assert rows[0]["speedup"] == 1.0 and all(r["ms"] > 0 for r in rows)
+    record = {"command": "c", "rows": rows,
+              "machine": {"cpu": "test", "torch": torch.__version__, "commit": "0" * 40,
+                          "dirty": False}}
+    line = agent_rows_bench.docs_block(record).splitlines()[-1].split(" | ")
+    assert line[3] == "128" and line[-1] == f"{rows[2]['speedup']:.2f} |"

@@ -66,6 +66,7 @@ ADDED_KEYS: dict[str, object] = {
     "env.kwargs.reward_proximity": 0.0, "env.kwargs.proximity_margin": 2.0,
     "trainer.n_step": 1, "algo.exploration_noise_by_control": None,
     "trainer.precision": "float32", "trainer.replay_obs_dtype": "float32",
+    "trainer.agent_rows": None,
 }
 
 

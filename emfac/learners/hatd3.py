@@ -25,6 +25,7 @@ class HALearner(OffPolicyLearner):
 
     losses = ("td3", "ddpg", "td3_team", "ddpg_team")
     actor_updates = ("sequential", "sequential_fixed")
+    agent_rows_losses = ()  # the sequential actor step reads every agent's rows
 
     def __init__(self, info: dict, cfg, actor):
         super().__init__(info, cfg, actor)

@@ -59,7 +59,7 @@ from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
 
-from emfac.modules.critic_inputs import CriticInputBuilder
+from emfac.modules.critic_inputs import CRITIC_INPUT, CriticInputBuilder
 
 
 class TwinCriticTD3Loss(LossModule):
@@ -77,6 +77,11 @@ class TwinCriticTD3Loss(LossModule):
             recipe's ``algo.policy_noise`` and ``algo.noise_clip`` are the one default).
         num_qvalue_nets, loss_function: TD3's (``TD3Loss``'s names).
         deactivate_vmap: evaluate the twins in a Python loop instead of ``torch.vmap``.
+        agent_rows: ``None`` (every agent of every frame enters both losses) or a multiple
+            ``R`` of the number of agents ``n``: each loss draws, for every agent, ``R / n``
+            distinct frames of the minibatch and runs the critic heads on those rows only
+            (:meth:`draw_rows`). The critic-input builder still sees whole frames, so an
+            input that reads the other agents (the mean field, the attention) is unchanged.
 
     ``set_keys`` takes ``action``, ``state_action_value``, ``reward``, ``done`` and
     ``terminated``; ``loss_mask_key`` (TorchRL's) names a boolean entry whose ``False`` rows
@@ -103,9 +108,11 @@ class TwinCriticTD3Loss(LossModule):
 
     def __init__(self, actor_network: TensorDictModuleBase, qvalue_network, *, action_spec,
                  policy_noise: float, noise_clip: float, num_qvalue_nets: int = 2,
-                 loss_function: str = "l2", deactivate_vmap: bool = False):
+                 loss_function: str = "l2", deactivate_vmap: bool = False,
+                 agent_rows: int | None = None):
         super().__init__()
         self.deactivate_vmap = bool(deactivate_vmap)
+        self.agent_rows = None if agent_rows is None else int(agent_rows)
         self.convert_to_functional(actor_network, "actor_network", create_target_params=True)
         self.convert_to_functional(qvalue_network, "qvalue_network", num_qvalue_nets,
                                    create_target_params=True)
@@ -165,17 +172,52 @@ class TwinCriticTD3Loss(LossModule):
         with params.to_module(self.qvalue_network, preserve_module_state=False):
             return self.qvalue_network(td)
 
-    def twin_values(self, td, params) -> torch.Tensor:
-        """``(num_qvalue_nets, *B, ...)`` state-action values of ``td`` under ``params``."""
+    def draw_rows(self, td) -> torch.Tensor | None:
+        """``(R / n, n)`` frame indices into ``td``'s batch ``(B,)``: column ``j`` holds the
+        ``R / n`` distinct frames whose agent-``j`` rows enter the loss (``agent_rows=R``), drawn
+        uniformly without replacement; ``None`` without ``agent_rows`` (every row)."""
+        if self.agent_rows is None:
+            return None
+        n = td.get(self.tensor_keys.action).shape[-2]
+        frames = td.batch_size[0]
+        per_agent = self.agent_rows // n
+        if self.agent_rows % n or not 1 <= per_agent <= frames or td.batch_dims != 1:
+            raise ValueError(f"agent_rows={self.agent_rows} is not a multiple of the {n} agents "
+                             f"of at most the minibatch's {frames} frames each (batch "
+                             f"{tuple(td.batch_size)})")
+        return torch.rand(frames, n, device=td.device).argsort(0)[:per_agent]
+
+    def twin_values(self, td, params, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """``(num_qvalue_nets, *B, ...)`` state-action values of ``td`` under ``params``;
+        with ``rows`` (:meth:`draw_rows`), ``(num_qvalue_nets, R / n, n, ...)``, the values of
+        those rows alone (the heads run on them only)."""
         td = td.select(*self.qvalue_network.in_keys, strict=False)
         if self.split:
             td = self.qvalue_network.module[0](td)
+            if rows is not None:
+                td = agent_rows_of(td, rows, [CRITIC_INPUT])
+                rows = None
         fn = self._heads if self.split else self._whole
         key = self.tensor_keys.state_action_value
         if self.deactivate_vmap:
-            return torch.stack([fn(td, params[i]).get(key) for i in range(self.num_qvalue_nets)])
-        td = td.expand(self.num_qvalue_nets, *td.batch_size)
-        return self._twins(td, params).get(key)
+            values = torch.stack([fn(td, params[i]).get(key)
+                                  for i in range(self.num_qvalue_nets)])
+        else:
+            td = td.expand(self.num_qvalue_nets, *td.batch_size)
+            values = self._twins(td, params).get(key)
+        # a critic without a separate input builder runs whole: its rows are taken after
+        return values if rows is None else torch.stack([take_rows(v, rows) for v in values])
+
+    def loss_rows(self, td, rows: torch.Tensor | None):
+        """``td``, or with ``rows`` a tensordict of batch ``(R / n, n)`` holding the drawn
+        rows of what the TD target and the mask read (reward, done, terminated, the n-step
+        count, ``loss_mask_key``)."""
+        if rows is None:
+            return td
+        k = self.tensor_keys
+        keys = [("next", *_tuple(key)) for key in (k.reward, k.done, k.terminated)]
+        keys += [self.value_estimator.tensor_keys.steps_to_next_obs, self.loss_mask_key]
+        return agent_rows_of(td, rows, [key for key in keys if key is not None])
 
     def masked_mean(self, loss: torch.Tensor, td) -> torch.Tensor:
         """The mean of ``loss`` over the rows that ``loss_mask_key`` keeps (all without one)."""
@@ -193,6 +235,7 @@ class TwinCriticTD3Loss(LossModule):
         """Sum over the twins of the ``loss_function`` distance to the smoothed TD(0) target."""
         k = self.tensor_keys
         tensordict = tensordict.clone(False)
+        rows = self.draw_rows(tensordict)
         act = tensordict.get(k.action)
         noise = (torch.randn_like(act) * self.policy_noise).clamp(-self.noise_clip,
                                                                   self.noise_clip)
@@ -204,10 +247,12 @@ class TwinCriticTD3Loss(LossModule):
             next_action = (next_td.get(k.action) + noise).clamp(self.min_action,
                                                                  self.max_action)
             next_td.set(k.action, next_action)
-            next_q = self.twin_values(next_td, self.target_qvalue_network_params).squeeze(-1)
+            next_q = self.twin_values(next_td, self.target_qvalue_network_params,
+                                      rows).squeeze(-1)
         next_target = next_q.min(0)[0]
+        current = self.twin_values(tensordict, self.qvalue_network_params, rows).squeeze(-1)
+        tensordict = self.loss_rows(tensordict, rows)
         tensordict.set(("next", k.state_action_value), next_target.unsqueeze(-1))
-        current = self.twin_values(tensordict, self.qvalue_network_params).squeeze(-1)
         target = self.value_estimator.value_estimate(tensordict).squeeze(-1)
         loss = distance_loss(current, target.expand_as(current),
                              loss_function=self.loss_function).sum(0)
@@ -216,16 +261,26 @@ class TwinCriticTD3Loss(LossModule):
         return self.masked_mean(loss, tensordict), meta
 
     def actor_loss(self, tensordict) -> tuple[torch.Tensor, dict]:
-        """``-Q1(s, pi(s))`` with the critic's parameters detached."""
+        """``-Q1(s, pi(s))`` with the critic's parameters detached (with ``agent_rows``,
+        over the drawn rows; the actor acts in every row, which the critic input may read)."""
+        rows = self.draw_rows(tensordict)
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
         with self.actor_network_params.to_module(self.actor_network,
                                                  preserve_module_state=False):
             td = self.actor_network(td)
         td = td.select(*self.qvalue_network.in_keys, strict=False)
         q1 = self.qvalue_network_params.detach()[0]
-        with q1.to_module(self.qvalue_network, preserve_module_state=False):
-            q = self.qvalue_network(td).get(self.tensor_keys.state_action_value).squeeze(-1)
-        return self.masked_mean(-q, tensordict), {"state_action_value_actor": q.detach()}
+        if rows is None:
+            with q1.to_module(self.qvalue_network, preserve_module_state=False):
+                q = self.qvalue_network(td).get(self.tensor_keys.state_action_value)
+        elif self.split:
+            td = agent_rows_of(self.qvalue_network.module[0](td), rows, [CRITIC_INPUT])
+            q = self._heads(td, q1).get(self.tensor_keys.state_action_value)
+        else:
+            q = take_rows(self._whole(td, q1).get(self.tensor_keys.state_action_value), rows)
+        q = q.squeeze(-1)
+        return (self.masked_mean(-q, self.loss_rows(tensordict, rows)),
+                {"state_action_value_actor": q.detach()})
 
     def forward(self, tensordict):
         from tensordict import TensorDict
@@ -235,4 +290,31 @@ class TwinCriticTD3Loss(LossModule):
         return TensorDict({"loss_qvalue": value, "loss_actor": actor}, [])
 
 
-__all__ = ["TwinCriticTD3Loss"]
+def _tuple(key) -> tuple:
+    return key if isinstance(key, tuple) else (key,)
+
+
+def take_rows(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``x[rows[r, j], j]``: ``(B, n, ...)`` -> ``(R / n, n, ...)``, agent ``j``'s entries at
+    the frames of column ``j`` of ``rows`` (:meth:`TwinCriticTD3Loss.draw_rows`).
+
+    >>> take_rows(torch.arange(6).reshape(3, 2), torch.tensor([[2, 0]]))
+    tensor([[4, 1]])
+    """
+    return x[rows, torch.arange(rows.shape[-1], device=rows.device)]
+
+
+def agent_rows_of(td, rows: torch.Tensor, keys):
+    """A tensordict of batch ``(R / n, n)`` with the :func:`take_rows` of ``td``'s per-agent
+    entries ``keys`` (each ``(B, n, ...)``); absent keys are left out."""
+    from tensordict import TensorDict
+
+    out = TensorDict({}, batch_size=rows.shape, device=td.device)
+    for key in keys:
+        value = td.get(key, default=None)
+        if value is not None:
+            out.set(key, take_rows(value, rows))
+    return out
+
+
+__all__ = ["TwinCriticTD3Loss", "agent_rows_of", "take_rows"]
