@@ -54,11 +54,12 @@ def measure(n: int, case: str, fractions, rounds: int) -> list[dict]:
 
 def docs_block(record: dict) -> str:
     m = record["machine"]
-    lines = [f"`{record['command']}`, one thread, {m['cpu']}, torch {m['torch']}, commit "
-             f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}; every row and "
-             f"the drawn rows alternated update by update on one trainer.", "",
-             "| n | case | precision | trainer.agent_rows | share of the rows | ms / update | "
-             "x every row |", "|---|---|---|---|---|---|---|"]
+    head = (f"`{record['command']}`, one thread, {m['cpu']}, torch {m['torch']}, commit "
+            f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}; every row and "
+            f"the drawn rows alternated update by update on one trainer.")
+    columns = ("| n | case | precision | trainer.agent_rows | share of the rows | ms / update | "
+               "x every row |")
+    lines = [head, "", columns, "|---|---|---|---|---|---|---|"]
     for r in record["rows"]:
         rows = "null (every row)" if r["agent_rows"] is None else str(r["agent_rows"])
         lines.append(f"| {r['n']} | {r['case']} | {r['precision']} | {rows} | "

@@ -26,21 +26,21 @@ from .stats import verdict
 from .store_tables import (
     ABLATION_NAMES,
     GRID_COMMAND,
+    GRID_SEEDS,
     PAPER_ABLATION,
     PAPER_ORDERINGS,
     SCALES,
-    SCALING_ALGOS,
     SCRIPTED,
     SWEEP_SCALE,
     _iqm_cell,
     _p_cell,
     _runs,
     _table,
+    grid_runs,
+    incomplete_grid_scales,
     sweep_runs,
 )
 
-# the scales of the paper's main results beyond the store's; their rows say how to train them
-LARGE_SCALES = (30, 50)
 # the learners EMFAC is compared with in the paper's main results
 BASELINES = [a for a in PAPER_ALGOS if a not in ("emfac", *SCRIPTED)]
 Z95 = 1.959964
@@ -260,14 +260,11 @@ def claims_block(groups, stats, budget) -> str:
              *_trend_rows(groups, stats, budget), *_collision_rows(groups, stats, budget),
              *_ablation_rows(groups, stats, budget), *_sensitivity_rows(groups, stats, budget),
              *_overhead_rows(groups)]
-    for scale in LARGE_SCALES:
-        runs = {a: len(groups.get((scale, a, "default"), [])) for a in SCALING_ALGOS}
-        if min(runs.values()) >= 3:
-            continue
-        have = ", ".join(f"{a} {k}" for a, k in runs.items() if k)
+    for scale in incomplete_grid_scales(groups):
+        have = ", ".join(f"{a} {k}" for a, k in grid_runs(groups, scale).items() if k)
         lines.append([f"the main results and the ablation at {scale}v{scale}", "figure",
                       (f"{'partly run (runs: ' + have + ')' if have else 'not run'}: "
-                       f"`{GRID_COMMAND.format(scale=scale)}` (3 seeds each)"),
+                       f"`{GRID_COMMAND.format(scale=scale)}` ({GRID_SEEDS} seeds each)"),
                       "-", "partly run" if have else "not run", "-"])
     rest = [[claim, paper, f"not a training run: {command}", "-", "-", "-"]
             for claim, paper, command in ELSEWHERE]

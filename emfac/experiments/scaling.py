@@ -22,6 +22,7 @@ from .stats import verdict
 from .store_tables import (
     ABLATION_NAMES,
     GRID_COMMAND,
+    GRID_SEEDS,
     SCALES,
     SCALING_ALGOS,
     _iqm_cell,
@@ -30,6 +31,7 @@ from .store_tables import (
     _runs,
     _succ,
     _table,
+    incomplete_grid_scales,
 )
 
 # The scripted lines drawn beside the learners of the large-scale grid
@@ -108,13 +110,12 @@ def scaling_block(groups, stats, budget) -> str:
             reading.append(
                 f"- {name}: " + ", ".join(f"{d:+.3f} at {s}v{s}" for s, _x, _y, d, _p, _v in rows)
                 + f"; {effect_trend([(s, d, v) for s, _x, _y, d, _p, v in rows])}.")
-    missing = [f"{s}v{s}" for s in (30, 50) if any(
-        len(groups.get((s, a, "default"), [])) < 3 for a in SCALING_ALGOS)]
+    missing = incomplete_grid_scales(groups)
     if missing:
         reading.append(
-            f"- The paper's grid (3 seeds of each of {', '.join(SCALING_ALGOS)}) is not complete "
-            f"at {', '.join(missing)}: " + "; ".join(
-                f"`{GRID_COMMAND.format(scale=m.split('v')[0])}`" for m in missing) + ".")
+            f"- The paper's grid ({GRID_SEEDS} seeds of each of {', '.join(SCALING_ALGOS)}) is "
+            f"not complete at {', '.join(f'{s}v{s}' for s in missing)}: " + "; ".join(
+                f"`{GRID_COMMAND.format(scale=s)}`" for s in missing) + ".")
     return "\n".join(parts) + "\n" + "\n".join(reading) + "\n"
 
 

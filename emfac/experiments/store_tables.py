@@ -21,6 +21,17 @@ SCALES = (5, 10, 20, 30, 50, 100)
 SCALING_ALGOS = ("emfac", "emfac_wo_emf", "emfac_wo_att_s", "mtmfac", "itd3")
 GRID_COMMAND = ("emfac experiment main_results budget=local 'scales=[{scale}]' "
                 f"'algos=[{','.join(SCALING_ALGOS)}]' jobs=results/jobs")
+GRID_SCALES, GRID_SEEDS = (30, 50), 3  # the paper's large scales, and the seeds it needs
+
+
+def grid_runs(groups, scale: int) -> dict[str, int]:
+    """The fresh runs at the defaults of each of ``SCALING_ALGOS`` at ``scale``."""
+    return {a: len(groups.get((scale, a, "default"), [])) for a in SCALING_ALGOS}
+
+
+def incomplete_grid_scales(groups) -> list[int]:
+    """The ``GRID_SCALES`` where some learner of the grid has fewer than ``GRID_SEEDS`` runs."""
+    return [s for s in GRID_SCALES if min(grid_runs(groups, s).values()) < GRID_SEEDS]
 
 
 REFERENCES = ("planner", "planner_obs", "dagger")  # above the learners; rule_based below
