@@ -63,6 +63,9 @@ LEVERS = {
     # the update's matmuls in bfloat16 (emfac/precision.py; weights, optimiser state, targets
     # and losses stay float32): whether it learns as well as float32 does
     "bfloat16": ("trainer.precision=bfloat16",),
+    # a quarter of a 20v20 minibatch's (frame, agent) rows through the critic heads
+    # (docs/trainer.md, "Agent rows"): whether fewer rows learn as every row does
+    "agent_rows_1280": ("trainer.agent_rows=1280",),
 }
 # the budget's frames times this; length_x0.5 with updates_x2 gives twice the updates per
 # frame at the default's number of updates
