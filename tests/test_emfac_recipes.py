@@ -122,7 +122,7 @@ def test_representation_losses_are_logged_until_frozen():
     assert state[-1] == ""  # frozen after 10 steps: nothing more to log
 
 
-@pytest.mark.parametrize("algo", ["emfac", "emfac_wo_att_s", "emfac_wo_att_a"])
+@pytest.mark.parametrize("algo", ["emfac", "emfac_wo_att_s", "emfac_wo_att_a", "emfac_wo_emf"])
 def test_frozen_attention_stored_in_the_replay_gives_the_same_losses(algo):
     """Once f_att is frozen the replay serves its top-k weights per stored frame; the critic
     input, and so the losses, are the same as computing them, and no update scores again."""

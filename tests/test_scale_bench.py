@@ -34,3 +34,17 @@ def test_agent_rows_rows_are_timed_beside_every_row_and_the_block_gives_their_ra
                           "dirty": False}}
     line = agent_rows_bench.docs_block(record).splitlines()[-1].split(" | ")
     assert line[3] == "128" and line[-1] == f"{rows[2]['speedup']:.2f} |"
+
+
+def test_the_frozen_cache_rows_time_both_trainers_and_the_block_gives_their_ratio():
+    from benchmarks import frozen_cache_bench
+
+    row = frozen_cache_bench.measure(2, "emfac_wo_emf", rounds=1)
+    assert row["scored_ms"] > 0 and row["cached_ms"] > 0
+    assert abs(row["speedup"] - row["scored_ms"] / row["cached_ms"]) < 1e-9
+    record = {"command": "c", "rows": [row],
+              "machine": {"cpu": "test", "torch": torch.__version__, "commit": "0" * 40,
+                          "dirty": False}}
+    line = frozen_cache_bench.docs_block(record).splitlines()[-1]
+    assert line.startswith("| 2 | emfac_wo_emf | float32 |")
+    assert line.endswith(f"| {row['speedup']:.2f}x |")

@@ -71,7 +71,7 @@ class EMFACLearner(OffPolicyLearner):
             train_encoder=encoder,
             train_attention=self.critic_input.uses_attention or not encoder,
             huber_delta=float(o["huber_delta"]),
-            on_freeze=self.store_frozen_attention if encoder else None,
+            on_freeze=self.store_frozen_attention,
             **(ONE_STEP_KEYS if int(self.cfg.trainer.n_step) > 1 else {}))
 
     def store_frozen_attention(self) -> None:

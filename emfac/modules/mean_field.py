@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from omegaconf import OmegaConf
 
-from emfac.modules.attention import _SharedRef
+from emfac.modules.attention import WEIGHTS, _SharedRef
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import (
     FAR_DISTANCE,
@@ -126,12 +126,14 @@ class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
 
     Holds the EMFAC learner's :class:`EMFACComponents` by reference (its f_att is trained by
     the learner's representation loss, never by the critic) and runs f_att without grad,
-    exactly as EMFAC's builders do.
+    exactly as EMFAC's builders do. Once f_att is frozen the replay stores its top-k weights
+    per frame (``WEIGHTS``, the learner's ``cache_frozen_attention``), and the builder reads
+    them instead of scoring the n (n - 1) pairs again.
     """
 
     def __init__(self, components, n_types: int = N_TYPES, detach_mean_action: bool = True):
         super().__init__()
-        self.in_keys = [OBS, ACTION]
+        self.in_keys = [OBS, ACTION, WEIGHTS]  # WEIGHTS: only once the replay stores them
         self._ref = _SharedRef(components)
         self.n_types, self.detach = int(n_types), bool(detach_mean_action)
         a = components.action_dim
@@ -145,7 +147,9 @@ class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
     def build(self, td):
         c = self.components
         obs, action = td.get(OBS), td.get(ACTION)
-        w = c.topk_weights(obs)  # (*B, n, n-1), no grad, 0 outside the kept neighbours
+        w = td.get(WEIGHTS, None)  # (*B, n, n-1), no grad, 0 outside the kept neighbours
+        if w is None:
+            w = c.topk_weights(obs)
         s_hat = c.neighbourhood.weight_observation(obs, w)
         src = action.detach() if self.detach else action
         mean, mass = type_mean_actions(src, types_from_obs(obs, c.layout, self.n_types),
