@@ -17,7 +17,6 @@ draws the ``<!-- bench:agent_rows -->`` block of docs/performance.md from that r
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import statistics
 import sys
@@ -26,7 +25,15 @@ from pathlib import Path
 
 import torch
 
-from .scale_bench import CASES, ROOT, filled_trainer, machine
+from .scale_bench import (
+    CASES,
+    ROOT,
+    fill_docs_block,
+    filled_trainer,
+    machine,
+    machine_line,
+    save_record,
+)
 
 RECORD = ROOT / "results" / "bench" / "agent_rows.json"
 
@@ -53,10 +60,8 @@ def measure(n: int, case: str, fractions, rounds: int) -> list[dict]:
 
 
 def docs_block(record: dict) -> str:
-    m = record["machine"]
-    head = (f"`{record['command']}`, one thread, {m['cpu']}, torch {m['torch']}, commit "
-            f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}; every row and "
-            f"the drawn rows alternated update by update on one trainer.")
+    head = (f"{machine_line(record)}; every row and the drawn rows alternated update by "
+            "update on one trainer.")
     columns = ("| n | case | precision | trainer.agent_rows | share of the rows | ms / update | "
                "x every row |")
     lines = [head, "", columns, "|---|---|---|---|---|---|---|"]
@@ -65,16 +70,6 @@ def docs_block(record: dict) -> str:
         lines.append(f"| {r['n']} | {r['case']} | {r['precision']} | {rows} | "
                      f"{r['rows_share']:.2f} | {r['ms']:.0f} | {r['speedup']:.2f} |")
     return "\n".join(lines) + "\n"
-
-
-def write_docs(record: dict, path: Path = ROOT / "docs" / "performance.md") -> None:
-    from emfac.experiments.store_reading import fill_blocks
-
-    doc = path.read_text()
-    if "<!-- bench:agent_rows -->" not in doc:
-        raise SystemExit(f"{path} has no <!-- bench:agent_rows --> block")
-    path.write_text(fill_blocks(doc, {"agent_rows": docs_block(record)}, prefix="bench",
-                                keep_others=True))
 
 
 def run(scales=(20, 50), cases=("itd3", "emfac", "emfac_frozen"), fractions=(0.5, 0.25),
@@ -94,12 +89,9 @@ def run(scales=(20, 50), cases=("itd3", "emfac", "emfac_frozen"), fractions=(0.5
     torch.set_num_threads(threads)
     record = {"command": command, "rows": rows, "machine": machine()}
     if record_path:
-        from emfac.run_files import atomic_write
-
-        Path(record_path).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(Path(record_path), json.dumps(record, indent=1) + "\n")
+        save_record(record, record_path)
     if docs:
-        write_docs(record)
+        fill_docs_block("agent_rows", docs_block(record))
     return record
 
 

@@ -15,7 +15,6 @@ one without, time their updates in alternation
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
@@ -23,7 +22,14 @@ from pathlib import Path
 import torch
 
 from .algo_bench import interleaved_updates_per_s
-from .scale_bench import ROOT, filled_trainer, machine
+from .scale_bench import (
+    ROOT,
+    fill_docs_block,
+    filled_trainer,
+    machine,
+    machine_line,
+    save_record,
+)
 
 RECORD = ROOT / "results" / "bench" / "frozen_cache.json"
 
@@ -39,26 +45,13 @@ def measure(n: int, algo: str, rounds: int) -> dict:
 
 
 def docs_block(record: dict) -> str:
-    m = record["machine"]
-    head = (f"`{record['command']}`, one thread, {m['cpu']}, torch {m['torch']}, commit "
-            f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}; the two trainers "
-            f"timed in alternation.")
+    head = f"{machine_line(record)}; the two trainers timed in alternation."
     lines = [head, "", "| n | learner | precision | scored ms | cached ms | speed-up |",
              "|---|---|---|---|---|---|"]
     for r in record["rows"]:
         lines.append(f"| {r['n']} | {r['algo']} | {r['precision']} | {r['scored_ms']:.0f} | "
                      f"{r['cached_ms']:.0f} | {r['speedup']:.2f}x |")
     return "\n".join(lines) + "\n"
-
-
-def write_docs(record: dict, path: Path = ROOT / "docs" / "performance.md") -> None:
-    from emfac.experiments.store_reading import fill_blocks
-
-    doc = path.read_text()
-    if "<!-- bench:frozen_cache -->" not in doc:
-        raise SystemExit(f"{path} has no <!-- bench:frozen_cache --> block")
-    path.write_text(fill_blocks(doc, {"frozen_cache": docs_block(record)}, prefix="bench",
-                                keep_others=True))
 
 
 def run(scales=(20, 50), algos=("emfac_wo_emf", "emfac"), rounds: int = 6, record_path=None,
@@ -76,12 +69,9 @@ def run(scales=(20, 50), algos=("emfac_wo_emf", "emfac"), rounds: int = 6, recor
     torch.set_num_threads(threads)
     record = {"command": command, "rows": rows, "machine": machine()}
     if record_path:
-        from emfac.run_files import atomic_write
-
-        Path(record_path).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(Path(record_path), json.dumps(record, indent=1) + "\n")
+        save_record(record, record_path)
     if docs:
-        write_docs(record)
+        fill_docs_block("frozen_cache", docs_block(record))
     return record
 
 

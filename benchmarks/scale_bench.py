@@ -232,14 +232,37 @@ def docs_block(record: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_docs(record: dict, path: Path = ROOT / "docs" / "performance.md") -> None:
+PERFORMANCE_DOC = ROOT / "docs" / "performance.md"
+
+
+def fill_docs_block(name: str, block: str, path: Path = PERFORMANCE_DOC) -> None:
+    """Replace the ``<!-- bench:<name> -->`` block of ``path`` (docs/performance.md) with
+    ``block``, leaving every other block as it is."""
     from emfac.experiments.store_reading import fill_blocks
 
     doc = path.read_text()
-    if "<!-- bench:scale -->" not in doc:
-        raise SystemExit(f"{path} has no <!-- bench:scale --> block")
-    path.write_text(fill_blocks(doc, {"scale": docs_block(record)}, prefix="bench",
-                                keep_others=True))
+    if f"<!-- bench:{name} -->" not in doc:
+        raise SystemExit(f"{path} has no <!-- bench:{name} --> block")
+    path.write_text(fill_blocks(doc, {name: block}, prefix="bench", keep_others=True))
+
+
+def save_record(record: dict, path) -> None:
+    """Write a benchmark's record as JSON, atomically (a killed run leaves the old one)."""
+    from emfac.run_files import atomic_write
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(Path(path), json.dumps(record, indent=1) + "\n")
+
+
+def machine_line(record: dict) -> str:
+    """The command, the machine and the commit a record was measured with, for a docs block."""
+    m = record["machine"]
+    return (f"`{record['command']}`, one thread, {m['cpu']}, torch {m['torch']}, commit "
+            f"{(m['commit'] or '?')[:7]}{' (dirty)' if m['dirty'] else ''}")
+
+
+def write_docs(record: dict, path: Path = PERFORMANCE_DOC) -> None:
+    fill_docs_block("scale", docs_block(record), path)
     figure(record["rows"], str(FIGURE))
 
 
@@ -279,10 +302,7 @@ def run(scales=(5, 10, 20, 30, 50, 100), cases=tuple(CASES), precisions=("float3
     record = {"command": command, "rows": rows, "pairs": pair_rows, "peak_gflops": peaks,
               "machine": machine()}
     if record_path:
-        from emfac.run_files import atomic_write
-
-        Path(record_path).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(Path(record_path), json.dumps(record, indent=1) + "\n")
+        save_record(record, record_path)
     if docs:
         write_docs(record)
     return record
