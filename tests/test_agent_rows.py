@@ -44,8 +44,7 @@ def test_the_drawn_rows_loss_is_the_every_row_loss_restricted_to_those_rows(reci
     m = tr.learner.loss.module
     assert m.agent_rows == per_agent * N
     td = tr.buffer.sample()
-    if hasattr(tr.learner.critic_input, "add_observation_side"):
-        tr.learner.critic_input.add_observation_side(td)
+    tr.learner.critic_input.prepare(td)
     params = list(m.qvalue_network_params.values(True, True))
 
     torch.manual_seed(3)

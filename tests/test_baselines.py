@@ -220,11 +220,15 @@ def test_permutation_changes_unless_fixed():
     assert len(seen) > 1
 
 
-@pytest.mark.parametrize("critic_input", ["global", "global_obs"])
-@pytest.mark.parametrize("loss", ["td3", "td3_team", "ddpg", "ddpg_team"])
-def test_agent_value_is_the_critics_value(loss, critic_input):
+@pytest.mark.parametrize("loss,critic_input,input_norm", [
+    *((loss, ci, False) for loss in ("td3", "td3_team", "ddpg", "ddpg_team")
+      for ci in ("global", "global_obs")),
+    ("td3_team", "global", True),  # a LayerNorm first: no split first layer, the plain path
+])
+def test_agent_value_is_the_critics_value(loss, critic_input, input_norm):
     """The sliced Q_k (per-agent critic) or the team value equals the full critic's output."""
-    trainer = _trainer("hatd3_5v5", [f"algo.loss={loss}", f"algo.critic_input={critic_input}"])
+    trainer = _trainer("hatd3_5v5", [f"algo.loss={loss}", f"algo.critic_input={critic_input}",
+                                     f"algo.input_norm={str(input_norm).lower()}"])
     rule = trainer.learner.actor_update
     td = _batch(trainer, 16)
     net, params = rule._critic()

@@ -261,13 +261,13 @@ def test_observation_side_computed_once_gives_the_same_critic_input():
     builder = EMFACCriticInput(c, True, True)
     own = builder(b.clone())["defenders", "critic_input"]
     td = b.clone()
-    builder.add_observation_side(td)
+    builder.prepare(td)
     assert OBS_SIDE in td.keys(True)
     torch.testing.assert_close(builder(td)["defenders", "critic_input"], own)
     # a representation step changes f_att: a side computed after it differs
     RepresentationLoss(c, lr=0.1, freeze_after=None)(b)
     again = b.clone()
-    builder.add_observation_side(again)
+    builder.prepare(again)
     assert not torch.allclose(again.get(OBS_SIDE), td.get(OBS_SIDE))
     with torch.no_grad():
         w = topk_softmax(c.attention.scores(b[OBS]), 0.3, c.neighbourhood.mask(b[OBS]))

@@ -147,6 +147,7 @@ class OffPolicyLearner(Learner):
                               f"auxiliary losses (algo.aux_losses={list(cfg.algo.aux_losses)})")
 
     def update(self, td) -> dict:
+        self.critic_input.prepare(td)  # what the critic step and the actor step both read
         loss_critic = gradient_step(self.loss.value_loss(td), self.critic_opt,
                                     self.loss.critic_params, self.max_grad_norm)
         self.updates += 1

@@ -26,7 +26,7 @@ from emfac.errors import RecipeError
 from emfac.learners.base import OffPolicyLearner
 from emfac.losses.representation import RepresentationLoss
 from emfac.modules.attention import WEIGHTS
-from emfac.modules.emfac_critic_inputs import EMFACComponents, EMFACCriticInput
+from emfac.modules.emfac_critic_inputs import EMFACComponents
 from emfac.modules.high_level_action import OBS
 from emfac.registry import CRITIC_INPUTS
 from emfac.replay import ONE_STEP
@@ -86,8 +86,6 @@ class EMFACLearner(OffPolicyLearner):
             self.store_frozen_attention()
 
     def update(self, td) -> dict:
-        if isinstance(self.critic_input, EMFACCriticInput):
-            self.critic_input.add_observation_side(td)  # read by the critic and the actor step
         out = super().update(td)
         if self.representation is not None:
             out.update(self.representation(td))

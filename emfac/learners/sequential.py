@@ -41,10 +41,8 @@ from tensordict import TensorDict
 from torch import nn
 
 from emfac.learners.base import clip_gradients, make_optimizer
-from emfac.learners.team_critic import TeamHead
 from emfac.losses import action_penalty
-from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS, GlobalStateJointAction
-from emfac.modules.mlp import PerAgentLayerNorm, PerAgentLinear, PerAgentMLP
+from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, OBS
 from emfac.replay import ACTING_KEY
 
 
@@ -102,31 +100,16 @@ class SlicewiseAdam(torch.optim.Optimizer):
 
 # -- one agent's slice of a stacked network -----------------------------------------------
 def agent_forward(mlp: nn.Module, x: torch.Tensor, k: int, n_agents: int) -> torch.Tensor:
-    """Agent ``k``'s network of a stacked per-agent MLP on ``x`` ``(*B, in)`` -> ``(*B, out)``.
+    """Agent ``k``'s network of a stacked per-agent network on ``x`` ``(*B, in)`` ->
+    ``(*B, out)``.
 
-    For :class:`PerAgentMLP` only slice k of each weight stack is used (1/n of the work), or
-    the one shared network (``share_params``) on agent k's rows;
-    any other per-agent module (TorchRL's ``MultiAgentMLP``) runs for all agents on ``x``
-    broadcast to every agent and agent k's output is kept (correct, n times the work).
+    A network that has ``agent_forward(x, k)`` (:class:`PerAgentMLP`: slice k of each
+    weight stack, 1/n of the work) runs agent k's part alone; any other per-agent module
+    (TorchRL's ``MultiAgentMLP``) runs for all agents on ``x`` broadcast to every agent and
+    agent k's output is kept (correct, n times the work).
     """
-    if isinstance(mlp, PerAgentMLP) and mlp.share_params:
-        batch = x.shape[:-1]
-        h = mlp.features(x, agent=k)
-        h = mlp.net(h.reshape(1, -1, h.shape[-1]))
-        return h.reshape(*batch, h.shape[-1])
-    if isinstance(mlp, PerAgentMLP):
-        batch = x.shape[:-1]
-        x = mlp.features(x, agent=k)
-        h = x.reshape(1, -1, x.shape[-1])
-        for layer in mlp.net:
-            if isinstance(layer, PerAgentLinear):
-                h = torch.baddbmm(layer.bias[k:k + 1], h, layer.weight[k:k + 1])
-            elif isinstance(layer, PerAgentLayerNorm):
-                h = torch.nn.functional.layer_norm(h, (layer.features,)) \
-                    * layer.weight[k:k + 1] + layer.bias[k:k + 1]
-            else:
-                h = layer(h)
-        return h.reshape(*batch, h.shape[-1])
+    if hasattr(mlp, "agent_forward"):
+        return mlp.agent_forward(x, k)
     xs = x.unsqueeze(-2).expand(*x.shape[:-1], n_agents, x.shape[-1])
     return mlp(xs)[..., k, :]
 
@@ -206,19 +189,16 @@ class SequentialActorUpdate:
         mods = list(net.module) if hasattr(net, "module") else [net]
         builder, head = mods[0], mods[-1]
         inner = getattr(head, "module", head)
-        if len(mods) == 2 and getattr(head, "in_keys", None) == [CRITIC_INPUT]:
-            if isinstance(builder, GlobalStateJointAction):
+        if (len(mods) == 2 and getattr(head, "in_keys", None) == [CRITIC_INPUT]
+                and hasattr(inner, "agent_forward")):
+            if getattr(builder, "same_for_every_agent", False):
                 # the one row every agent's critic sees, built once: (*B, D). (Building the
                 # expanded (*B, n, D) and taking a row costs an (*B, n, D) zero-fill and sum in
                 # every backward: 3x the whole step at 20 per side.)
                 x = torch.cat([builder.context(td), joint.flatten(-2)], -1)
-                if isinstance(inner, TeamHead):
-                    return inner.net(x).squeeze(-1)
-                if isinstance(inner, PerAgentMLP):
-                    return agent_forward(inner, x, k, self.n).squeeze(-1)
-            elif isinstance(inner, PerAgentMLP):
+            else:
                 x = builder(td).get(CRITIC_INPUT)[..., k, :]
-                return agent_forward(inner, x, k, self.n).squeeze(-1)
+            return inner.agent_forward(x, k).squeeze(-1)
         out = net(td)
         key = net.out_keys[-1]
         q = out.get(key)
@@ -236,9 +216,10 @@ class SequentialActorUpdate:
         """
         mods = list(net.module) if hasattr(net, "module") else [net]
         head = getattr(mods[-1], "module", mods[-1])
-        if len(mods) == 2 and isinstance(mods[0], GlobalStateJointAction) \
-                and isinstance(head, TeamHead) and isinstance(head.net[0], nn.Linear):
-            first, rest = head.net[0], head.net[1:]
+        split = getattr(head, "first_layer", lambda: None)() \
+            if len(mods) == 2 and getattr(mods[0], "same_for_every_agent", False) else None
+        if split is not None:
+            first, rest = split
             state = mods[0].context(td)  # the state (and the observations for global_obs)
             S = state.shape[-1]
             with torch.no_grad():

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import math
 
+import torch
 from torch import nn
 
 from emfac.errors import RecipeError
-from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT, GlobalStateJointAction
+from emfac.modules.critic_inputs import ACTION, CRITIC_INPUT
 from emfac.modules.mlp import ACTIVATIONS
 
 # -- HARL's one team critic -----------------------------------------------------------------
@@ -32,6 +33,7 @@ class TeamHead(nn.Module):
     def __init__(self, in_dim: int, hidden, activation: str = "relu", input_norm: bool = False,
                  init: str = "default"):
         super().__init__()
+        self.input_norm = bool(input_norm)
         dims = [in_dim, *hidden, 1]
         layers: list[nn.Module] = [nn.LayerNorm(in_dim)] if input_norm else []
         linears = []
@@ -51,13 +53,23 @@ class TeamHead(nn.Module):
     def forward(self, x):
         return self.net(x[..., 0, :])
 
+    def agent_forward(self, x: torch.Tensor, k: int) -> torch.Tensor:
+        """The value of the one row ``x`` ``(*B, D)`` -> ``(*B, 1)``, the same for every
+        agent ``k``."""
+        return self.net(x)
+
+    def first_layer(self) -> tuple[nn.Linear, nn.Module] | None:
+        """The first linear layer and the rest of the network, for a caller that computes the
+        first layer's parts separately; None when a LayerNorm comes first."""
+        return None if self.input_norm else (self.net[0], self.net[1:])
+
 
 def team_qvalue(qvalue, cfg):
     """HARL's single centralised critic, built around the recipe's critic-input builder."""
     from tensordict.nn import TensorDictModule, TensorDictSequential
 
     builder = qvalue[0]
-    if not isinstance(builder, GlobalStateJointAction):
+    if not builder.same_for_every_agent:
         raise RecipeError(f"recipe {cfg.recipe!r}: a team critic needs critic_input: global or "
                           f"global_obs (the same input for every agent), got "
                           f"{cfg.algo.critic_input!r}")

@@ -38,6 +38,14 @@ class CriticInputBuilder(TensorDictModuleBase):
     uses_attention: bool = False
     """The input is weighted by EMFAC's f_att (its learner then trains f_att and caches the
     frozen top-k)."""
+    same_for_every_agent: ClassVar[bool] = False
+    """Every agent's row is ``[context(td), a_1..a_n]``: one team critic can read it, and a
+    step that values one agent at a time builds that row once (``context``)."""
+
+    def prepare(self, td) -> None:
+        """Write into the sampled batch ``td`` what the critic step and the actor step of one
+        update both read, before either runs (the learner calls it once per update); nothing
+        by default."""
 
     def forward(self, td):
         td.set(CRITIC_INPUT, self.build(td))
@@ -67,6 +75,7 @@ class GlobalStateJointAction(CriticInputBuilder):
     """
 
     obs_first: ClassVar[bool] = False
+    same_for_every_agent: ClassVar[bool] = True
 
     def __init__(self, info: dict, own_action_gradient: bool = True):
         super().__init__()

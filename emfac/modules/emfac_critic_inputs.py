@@ -212,7 +212,7 @@ class EMFACCriticInput(CriticInputBuilder):
     def components(self) -> EMFACComponents:
         return self._ref.obj
 
-    def add_observation_side(self, td) -> None:
+    def prepare(self, td) -> None:
         """Write the observation side of ``td``'s observation and of its next observation into
         it (``OBS_SIDE``, ``OBS_MIX``, at the root and under ``"next"``): the critic step and
         the actor step of one update, which read the same sampled observations, then build

@@ -171,6 +171,25 @@ class PerAgentMLP(nn.Module):
             x = torch.cat([x, ids.expand(*x.shape[:-1], self.n_agents)], -1)
         return x
 
+    def agent_forward(self, x: torch.Tensor, k: int) -> torch.Tensor:
+        """Agent ``k``'s network alone on its rows ``x`` ``(*B, in)`` -> ``(*B, out)``: slice k
+        of each weight stack (1/n of the work), or the shared network on agent k's rows."""
+        batch = x.shape[:-1]
+        h = self.features(x, agent=k)
+        h = h.reshape(1, -1, h.shape[-1])
+        if self.share_params:
+            h = self.net(h)
+            return h.reshape(*batch, h.shape[-1])
+        for layer in self.net:
+            if isinstance(layer, PerAgentLinear):
+                h = torch.baddbmm(layer.bias[k:k + 1], h, layer.weight[k:k + 1])
+            elif isinstance(layer, PerAgentLayerNorm):
+                h = torch.nn.functional.layer_norm(h, (layer.features,)) \
+                    * layer.weight[k:k + 1] + layer.bias[k:k + 1]
+            else:
+                h = layer(h)
+        return h.reshape(*batch, h.shape[-1])
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = self.n_agents
         if x.shape[-2] != n:
