@@ -50,6 +50,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from emfac.recipes import PRECISIONS  # trainer.precision's values
+
 ROOT = Path(__file__).resolve().parents[1]
 PEERS_DIR = ROOT / ".peers"
 RECORDS_DIR = ROOT / "results" / "peers"
@@ -91,9 +93,17 @@ def peer_python(name: str) -> Path | str:
     return python
 
 
-def run_ours(seed: int, steps: int, eval_episodes: int, eval_seed: int) -> dict:
-    """``itd3_pendulum`` for ``steps`` environment steps on one thread, then the shared
-    evaluation of its deterministic actor."""
+def _ours(name: str, precision: str) -> str:
+    """This trainer's side: ``emfac <recipe>``, with the update's precision where it is not
+    float32."""
+    return f"emfac {name}" + ("" if precision == "float32" else f" ({precision})")
+
+
+def run_ours(seed: int, steps: int, eval_episodes: int, eval_seed: int,
+             precision: str = "float32") -> dict:
+    """``itd3_pendulum`` for ``steps`` environment steps on one thread, its update's matrix
+    products in ``precision`` (``trainer.precision``), then the shared evaluation of its
+    deterministic actor."""
     import numpy as np
     import torch
     from tensordict import TensorDict
@@ -109,6 +119,7 @@ def run_ours(seed: int, steps: int, eval_episodes: int, eval_seed: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose("itd3_pendulum", [
             f"seed={seed}", f"trainer.total_frames={steps}", "trainer.num_threads=1",
+            f"trainer.precision={precision}",
             f"run.root={tmp}", "trainer.progress=false", "checkpoint.save_buffer=false",
             # its own evaluation off: the shared one below scores both sides
             "eval.every_frames=0", "eval.episodes=1", "eval.num_envs=1"])
@@ -130,7 +141,7 @@ def run_ours(seed: int, steps: int, eval_episodes: int, eval_seed: int) -> dict:
             return low + (a + 1) / 2 * (high - low)  # TorchRL's ActionScaling, as trained
 
         ev = evaluate(policy, episodes=eval_episodes, seed=eval_seed)
-    return {"side": "emfac itd3_pendulum", "seed": seed, "steps": steps, "wall_s": wall,
+    return {"side": _ours("itd3_pendulum", precision), "seed": seed, "steps": steps, "wall_s": wall,
             "updates": summary["updates"], **ev}
 
 
@@ -176,15 +187,17 @@ NAVIGATION_MATCHED = {
 }
 
 
-def navigation_config(algo: str, seed: int, frames: int, root: str):
-    """``<algo>_navigation`` with the overrides that match BenchMARL's settings, checked."""
+def navigation_config(algo: str, seed: int, frames: int, root: str,
+                      precision: str = "float32"):
+    """``<algo>_navigation`` with the overrides that match BenchMARL's settings, checked, and
+    the update's matrix products in ``precision``."""
     from omegaconf import OmegaConf
 
     from emfac.recipes import compose
 
     cfg = compose(f"{algo}_navigation", [
         f"seed={seed}", f"trainer.total_frames={frames}", f"run.root={root}",
-        *NAVIGATION_COMMON, *NAVIGATION_OVERRIDES[algo]])
+        *NAVIGATION_COMMON, *NAVIGATION_OVERRIDES[algo], f"trainer.precision={precision}"])
     for key, want in NAVIGATION_MATCHED.items():
         have = OmegaConf.select(cfg, key)
         have = OmegaConf.to_container(have) if OmegaConf.is_config(have) else have
@@ -195,7 +208,7 @@ def navigation_config(algo: str, seed: int, frames: int, root: str):
 
 
 def run_ours_navigation(algo: str, seed: int, frames: int, eval_episodes: int,
-                        eval_seed: int) -> dict:
+                        eval_seed: int, precision: str = "float32") -> dict:
     """``<algo>_navigation`` for ``frames`` frames on one thread, then the shared VMAS
     evaluation of its deterministic actor."""
     import torch
@@ -209,7 +222,7 @@ def run_ours_navigation(algo: str, seed: int, frames: int, eval_episodes: int,
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = start_run(navigation_config(algo, seed, frames, tmp))
+        trainer = start_run(navigation_config(algo, seed, frames, tmp, precision))
         start = time.perf_counter()
         summary = trainer.train()
         wall = time.perf_counter() - start
@@ -226,7 +239,7 @@ def run_ours_navigation(algo: str, seed: int, frames: int, eval_episodes: int,
 
         ev = evaluate_vmas(policy, episodes=eval_episodes, seed=eval_seed,
                            max_steps=int(trainer.cfg.env.kwargs.max_steps))
-    return {"side": f"emfac {algo}_navigation", "algo": algo, "seed": seed,
+    return {"side": _ours(f"{algo}_navigation", precision), "algo": algo, "seed": seed,
             "frames": summary["frames"], "wall_s": wall, "updates": summary["updates"], **ev}
 
 
@@ -381,6 +394,12 @@ def _seeds(rows: list[dict]) -> str:
     return " ".join(str(s) for s in sorted({r["seed"] for r in rows}))
 
 
+def _precisions(rows: list[dict]) -> str:
+    """The ``--precisions`` argument that the rows' sides need, or nothing for float32 alone."""
+    have = [p for p in PRECISIONS if any(r["side"].endswith(f"({p})") for r in rows)]
+    return f" --precisions float32 {' '.join(have)}" if have else ""
+
+
 def in_turn(sides: list, k: int) -> list:
     """``sides`` in order for the ``k``-th repetition, reversed for every other one: neither
     side always runs first on a machine whose load drifts."""
@@ -402,16 +421,18 @@ def case_pendulum_sb3(a) -> list[dict]:
     episodes = a.eval_episodes or 20
     rows = []
     for i, seed in enumerate(a.seeds):
-        sides = [(run_ours, ()), (run_peer, (python,))]
-        for fn, head in in_turn(sides, i):
-            rows.append(fn(*head, seed, a.steps, episodes, a.eval_seed))
+        sides = [*((run_ours, (), {"precision": p}) for p in a.precisions),
+                 (run_peer, (python,), {})]
+        for fn, head, kw in in_turn(sides, i):
+            rows.append(fn(*head, seed, a.steps, episodes, a.eval_seed, **kw))
             r = rows[-1]
             record("pendulum_sb3", r)
             print(f"{r['side']}, seed {seed}: {r['wall_s']:.0f} s, "
                   f"{r['steps'] / r['wall_s']:.1f} steps/s, return {r['return_mean']:.1f}")
     rows = recorded("pendulum_sb3", rows[-1]) if rows else rows
     text = table(rows)
-    note = _note(f"python -m benchmarks.peers --seeds {_seeds(rows)} --steps {a.steps}", rows)
+    note = _note(f"python -m benchmarks.peers --seeds {_seeds(rows)} --steps {a.steps}"
+                 f"{_precisions(rows)}", rows)
     _publish(text, note, "pendulum_sb3", a)
     return rows
 
@@ -425,9 +446,10 @@ def case_navigation_benchmarl(a) -> list[dict]:
     rows = []
     for i, seed in enumerate(a.seeds):
         for j, algo in enumerate(a.algos):
-            sides = [(run_ours_navigation, ()), (run_peer_navigation, (python,))]
-            for fn, head in in_turn(sides, i + j):
-                rows.append(fn(*head, algo, seed, a.frames, episodes, a.eval_seed))
+            sides = [*((run_ours_navigation, (), {"precision": p}) for p in a.precisions),
+                     (run_peer_navigation, (python,), {})]
+            for fn, head, kw in in_turn(sides, i + j):
+                rows.append(fn(*head, algo, seed, a.frames, episodes, a.eval_seed, **kw))
                 r = rows[-1]
                 record("navigation_benchmarl", r)
                 print(f"{_label(r)}, seed {seed}: {r['wall_s']:.0f} s, "
@@ -439,7 +461,8 @@ def case_navigation_benchmarl(a) -> list[dict]:
     algos = [x for x in NAVIGATION_OVERRIDES if any(r["algo"] == x for r in rows)]
     text = table_navigation(rows)
     note = _note(f"python -m benchmarks.peers --cases navigation_benchmarl --algos "
-                 f"{' '.join(algos)} --seeds {_seeds(rows)} --frames {a.frames}", rows)
+                 f"{' '.join(algos)} --seeds {_seeds(rows)} --frames {a.frames}"
+                 f"{_precisions(rows)}", rows)
     if len(games) > 1:
         note += "\nThe sides did not play the same evaluation games (first observations differ).\n"
     _publish(text, note, "navigation_benchmarl", a)
@@ -490,6 +513,9 @@ def main(argv=None) -> list[dict]:
                    help="episodes of the shared evaluation (pendulum_sb3: 20, "
                         "navigation_benchmarl: 100)")
     p.add_argument("--eval-seed", type=int, default=100_000)
+    p.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["float32"],
+                   help="pendulum_sb3, navigation_benchmarl: this trainer's side once per "
+                        "precision of its update (trainer.precision)")
     p.add_argument("--write-docs", action="store_true")
     a = p.parse_args(argv)
     os.environ["OMP_NUM_THREADS"] = "1"  # this side's, where torch is not loaded yet

@@ -133,3 +133,16 @@ def test_a_recorded_row_replaces_its_own_and_a_table_takes_only_its_settings(tmp
         ("ours", 0, 10.0), ("peer", 1, 10.0), ("ours", 1, 20.0)]
     assert all("load1" in r for r in table)
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_precision_gives_this_trainer_a_side_of_its_own(tmp_path):
+    pytest.importorskip("vmas")
+    cfg = peers.navigation_config("iddpg", 0, 4096, str(tmp_path), precision="bfloat16")
+    assert cfg.trainer.precision == "bfloat16"
+    rows = [{"side": peers._ours("iddpg_navigation", p)} for p in ("float32", "bfloat16")]
+    assert [r["side"] for r in rows] == ["emfac iddpg_navigation",
+                                         "emfac iddpg_navigation (bfloat16)"]
+    # the table's command names the precisions its rows need, and nothing for float32 alone
+    assert peers._precisions(rows) == " --precisions float32 bfloat16"
+    assert peers._precisions(rows[:1]) == ""
+    assert peers._identity(rows[0]) != peers._identity(rows[1])  # two records, not one
