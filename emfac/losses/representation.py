@@ -22,7 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from emfac.modules.attention import _SharedRef, attention_reward_loss
+from emfac.modules.attention import attention_reward_loss
+from emfac.modules.borrowed import Borrowed
 from emfac.modules.emfac_critic_inputs import EMFACComponents
 from emfac.modules.high_level_action import ACTION, OBS, mean_over_neighbours
 
@@ -54,7 +55,7 @@ class RepresentationLoss(nn.Module):
                  train_attention: bool = True, huber_delta: float = 1.0, on_freeze=None,
                  obs_key=OBS, action_key=ACTION, next_obs_key=NEXT_OBS, reward_key=NEXT_REWARD):
         super().__init__()
-        self._components = _SharedRef(components)
+        self._components = Borrowed(components)
         self.freeze_after = None if freeze_after is None else int(freeze_after)
         self.every = max(1, int(every))
         self.train_encoder, self.train_attention = bool(train_encoder), bool(train_attention)
@@ -75,7 +76,7 @@ class RepresentationLoss(nn.Module):
 
     @property
     def components(self) -> EMFACComponents:
-        return self._components.obj
+        return self._components.module
 
     @property
     def frozen(self) -> bool:

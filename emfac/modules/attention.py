@@ -28,6 +28,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from emfac.modules.borrowed import Borrowed
 from emfac.modules.high_level_action import (
     DEFAULT_GROUP,
     GroupKeys,
@@ -251,16 +252,6 @@ def attention_reward_loss(attention: AgentAttention, reward_decoder: RewardDecod
     return torch.nn.functional.mse_loss(pred, reward)
 
 
-class _SharedRef:
-    """Holds a module without registering it; deep copies share it (never duplicate it)."""
-
-    def __init__(self, obj):
-        self.obj = obj
-
-    def __deepcopy__(self, memo):
-        return self
-
-
 class NoGrad(TensorDictModuleBase):
     """Run ``module`` (trained elsewhere) under ``torch.no_grad`` inside another network.
 
@@ -273,12 +264,12 @@ class NoGrad(TensorDictModuleBase):
 
     def __init__(self, module: TensorDictModuleBase):
         super().__init__()
-        self._ref = _SharedRef(module)
+        self._module = Borrowed(module)
         self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
 
     @property
     def module(self):
-        return self._ref.obj
+        return self._module.module
 
     def forward(self, td):
         with torch.no_grad():

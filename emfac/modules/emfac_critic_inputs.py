@@ -50,9 +50,9 @@ from emfac.modules.attention import (
     WEIGHTS,
     AgentAttention,
     RewardDecoder,
-    _SharedRef,
     topk_softmax,
 )
+from emfac.modules.borrowed import Borrowed
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import (
     FAR_DISTANCE,
@@ -192,7 +192,7 @@ class EMFACCriticInput(CriticInputBuilder):
     obs_dim + d + h with the raw own action, obs_dim + 2 h with a_hat_i (``critic_own_action``),
     without the last h with ``critic_mean_action: none``.
 
-    Holds the shared :class:`EMFACComponents` by reference (not as a submodule): its
+    Holds the shared :class:`EMFACComponents` as :class:`emfac.modules.borrowed.Borrowed`: its
     parameters are not part of the critic.
     """
 
@@ -202,7 +202,7 @@ class EMFACCriticInput(CriticInputBuilder):
         # and the observation side, which the EMFAC learner computes once per update
         self.in_keys = [OBS, ACTION] + ([WEIGHTS] if (weighted_obs or weighted_mean) else []) \
             + [OBS_SIDE, OBS_MIX]
-        self._ref = _SharedRef(components)
+        self._components = Borrowed(components)
         self.weighted_obs, self.weighted_mean = weighted_obs, weighted_mean
         mean_dim = components.high_action_dim if components.mean_action else 0
         self.out_dim = components.obs_dim + components.own_action_dim + mean_dim
@@ -210,7 +210,7 @@ class EMFACCriticInput(CriticInputBuilder):
 
     @property
     def components(self) -> EMFACComponents:
-        return self._ref.obj
+        return self._components.module
 
     def prepare(self, td) -> None:
         """Write the observation side of ``td``'s observation and of its next observation into

@@ -27,7 +27,8 @@ from __future__ import annotations
 import torch
 from omegaconf import OmegaConf
 
-from emfac.modules.attention import WEIGHTS, _SharedRef
+from emfac.modules.attention import WEIGHTS
+from emfac.modules.borrowed import Borrowed
 from emfac.modules.critic_inputs import ACTION, OBS, CriticInputBuilder
 from emfac.modules.high_level_action import (
     FAR_DISTANCE,
@@ -124,7 +125,7 @@ class MultiTypeMeanFieldInput(CriticInputBuilder):
 class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
     """EMFAC w/o EMF: ``[s_hat_i, a_i, (ma_i^t(w), W_i^t)_t]`` with EMFAC's top-k attention.
 
-    Holds the EMFAC learner's :class:`EMFACComponents` by reference (its f_att is trained by
+    Holds the EMFAC learner's :class:`EMFACComponents` as ``Borrowed`` (its f_att is trained by
     the learner's representation loss, never by the critic) and runs f_att without grad,
     exactly as EMFAC's builders do. Once f_att is frozen the replay stores its top-k weights
     per frame (``WEIGHTS``, the learner's ``cache_frozen_attention``), and the builder reads
@@ -134,7 +135,7 @@ class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
     def __init__(self, components, n_types: int = N_TYPES, detach_mean_action: bool = True):
         super().__init__()
         self.in_keys = [OBS, ACTION, WEIGHTS]  # WEIGHTS: only once the replay stores them
-        self._ref = _SharedRef(components)
+        self._components = Borrowed(components)
         self.n_types, self.detach = int(n_types), bool(detach_mean_action)
         a = components.action_dim
         self.out_dim = components.obs_dim + a + self.n_types * (a + 1)
@@ -142,7 +143,7 @@ class AttentionMultiTypeMeanFieldInput(CriticInputBuilder):
 
     @property
     def components(self):
-        return self._ref.obj
+        return self._components.module
 
     def build(self, td):
         c = self.components
