@@ -96,8 +96,8 @@ LOSSES = Registry("loss", {
     "td3_stock": "emfac.losses:td3_stock_loss",
     "ddpg": "emfac.losses:ddpg_loss",
     "imitation": "emfac.losses.imitation:imitation_loss",
-    "td3_team": "emfac.learners.team_critic:td3_team_loss",
-    "ddpg_team": "emfac.learners.team_critic:ddpg_team_loss",
+    "td3_team": "emfac.losses.team:td3_team_loss",
+    "ddpg_team": "emfac.losses.team:ddpg_team_loss",
 })
 
 # the learner of each algorithm (algo.name); the independent and centralised TD3 / DDPG

@@ -8,10 +8,11 @@ import torch
 from test_trainer_common import TINY, game  # noqa: F401
 
 import emfac.learners.sequential as up
-import emfac.learners.team_critic as team
 import emfac.modules.mean_field as mf
+from emfac.losses import team
 from emfac.modules.critic_inputs import ACTION, OBS
 from emfac.modules.high_level_action import default_layout, others_index
+from emfac.modules.team_critic import TeamHead
 from emfac.recipes import compose
 from emfac.replay import ACTING_KEY
 from emfac.trainer import Trainer, resume_run, start_run
@@ -250,7 +251,7 @@ def test_agent_value_is_the_critics_value(loss, critic_input, input_norm):
 def test_team_critic_is_one_network_on_the_team_reward():
     trainer = _trainer("hatd3_5v5", ["algo.loss=td3_team", "algo.critic_input=global"])
     head = trainer.learner.loss.module.qvalue_network[1].module
-    assert isinstance(head, team.TeamHead)
+    assert isinstance(head, TeamHead)
     # one network (the twin dim 2 is TD3's), input = global state + joint action
     w0 = trainer.learner.loss.module.qvalue_network_params["module", "1", "module", "net", "0", "weight"]
     assert w0.shape == (2, 16, trainer.info["state_dim"] + 5 * 2)

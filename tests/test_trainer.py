@@ -194,7 +194,7 @@ def test_td3_losses_equal_torchrl_td3_loss(algo, vmap):
     stock = _stock_td3(m, tr)
     td = tr.buffer.sample()
     if team:  # the team critic's targets
-        from emfac.learners.team_critic import add_team_targets
+        from emfac.losses.team import add_team_targets
         td = add_team_targets(td)
     torch.manual_seed(5)
     ours, meta = m.value_loss(td)
@@ -262,7 +262,7 @@ def test_done_agent_mask_keeps_done_rows_out_of_both_losses(algo):
 def test_an_n_step_target_discounts_the_bootstrap_by_gamma_to_the_k(algo, extra):
     """With trainer.n_step=3 the critic's target is the stored k-step reward plus
     gamma ** k (not gamma) times the bootstrap, per agent and for a team critic."""
-    from emfac.learners.team_critic import add_team_targets
+    from emfac.losses.team import add_team_targets
     from emfac.replay import STEPS_KEY, TEAM_STEPS_KEY
 
     tr = _trainer(algo, 3, ["trainer.n_step=3", "env.kwargs.max_steps=60", *extra])

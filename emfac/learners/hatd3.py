@@ -1,6 +1,6 @@
 """HATD3 and HADDPG (Zhong et al., JMLR 2024; HARL): the off-policy update with HARL's
 sequential actor step (``sequential.py``) and, in the paper's setting, its one team critic
-(``team_critic.py``).
+(``emfac/modules/team_critic.py``, its losses in ``emfac/losses/team.py``).
 
 ``algo.actor_update``: ``sequential`` (a fresh random order each round, HARL's default) or
 ``sequential_fixed`` (0..n-1). ``algo.loss``: ``td3`` / ``ddpg`` (per-agent critics on each

@@ -15,7 +15,7 @@ every actor update, where the other learners take one joint step:
 
 Everything else (critic step, TD3's target smoothing per agent, policy delay, soft updates in
 the delayed step) is the shared off-policy update's and the loss's, so this file and the team
-critic (``team_critic.py``) are the whole difference from MADDPG/MATD3.
+critic (``emfac/modules/team_critic.py``, ``emfac/losses/team.py``) are the whole difference from MADDPG/MATD3.
 
 Shared actor (``algo.share_params=true``, HARL's ``share_param``, where every agent's actor
 is the same object): the same round, each step an Adam step of the one shared network on
