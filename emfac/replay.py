@@ -136,6 +136,7 @@ class ObsOnceReplay:
             storage=LazyTensorStorage(self.capacity, device=self.device), sampler=RandomSampler(),
         )
         self.obs_written = 0  # global index of the next observation entry
+        self.transitions_written = 0  # global index of the next transition
         for feature in self.features.values():
             feature.valid[:] = False
 
@@ -201,6 +202,7 @@ class ObsOnceReplay:
         g_next = g_cur + 1
         g_next[need] = self._write_obs(nxt[need])
         self.transitions.extend(self._transition(batch, g_cur, g_next))
+        self.transitions_written += E * T
 
     def _transition(self, batch: TensorDict, g_cur: torch.Tensor,
                     g_next: torch.Tensor) -> TensorDict:
@@ -267,20 +269,60 @@ class ObsOnceReplay:
 
     # -- checkpointing (nested dicts of tensors: loadable with weights_only=True) ----------
     def state_dict(self) -> dict:
-        """The filled part of both rings only: a short run's buffer file stays small."""
-        n_obs = min(self.obs_written, self.obs_capacity)
-        n_tr = len(self.transitions)
+        """Every row of both rings, as one chunk (:meth:`rows_since`)."""
+        return self.rows_since(None)
+
+    def marks(self) -> dict:
+        """How far each ring has been written: global counters, for :meth:`rows_since`."""
+        return {"obs": self.obs_written, "transitions": self.transitions_written}
+
+    def rows_since(self, marks: dict | None) -> dict:
+        """The rows both rings received after ``marks`` (``None``: all of them), at most one
+        ring's capacity each: a chunk that :meth:`load_chunks` replays after the chunks
+        before it. Nested dicts of tensors, loadable with ``weights_only=True``."""
+        start = marks or {"obs": 0, "transitions": 0}
         return {
-            "format": 2,
-            "obs_written": self.obs_written,
-            "obs_capacity": self.obs_capacity,
-            "capacity": self.capacity,
-            "frames": _filled(self.frames, n_obs),
-            "transitions": _filled(self.transitions.storage, n_tr),
+            "format": 3, "obs_capacity": self.obs_capacity, "capacity": self.capacity,
+            "from": dict(start), "to": self.marks(),
+            "frames": _rows(self.frames, start["obs"], self.obs_written, self.obs_capacity),
+            "transitions": _rows(self.transitions.storage, start["transitions"],
+                                 self.transitions_written, self.capacity),
             "writer": self.transitions.writer.state_dict(),
         }
 
+    def load_chunks(self, chunks: list[dict]) -> None:
+        """Both rings as the ``chunks`` (of :meth:`rows_since`, in the order written) left
+        them. Each chunk must start where the one before it ended, and the first where every
+        row before it has been overwritten since; otherwise ``ValueError``, rings empty."""
+        self.clear()
+        if not chunks:
+            return
+        last = chunks[-1]["to"]
+        first = chunks[0]["from"]
+        if (first["obs"] > max(0, last["obs"] - self.obs_capacity)
+                or first["transitions"] > max(0, last["transitions"] - self.capacity)):
+            raise ValueError(f"the replay's chunks begin at {first}, after rows that the "
+                             f"chunks up to {last} still need")
+        for before, chunk in zip([None, *chunks], chunks, strict=False):
+            if chunk["obs_capacity"] != self.obs_capacity or chunk["capacity"] != self.capacity:
+                raise ValueError("replay buffer capacity changed since the checkpoint")
+            if before is not None and chunk["from"] != before["to"]:
+                raise ValueError(f"a replay chunk begins at {chunk['from']}, not where the "
+                                 f"one before ended ({before['to']})")
+            for storage, rows, cap in ((self.frames, chunk["frames"], self.obs_capacity),
+                                       (self.transitions.storage, chunk["transitions"],
+                                        self.capacity)):
+                if rows is not None:
+                    at = torch.arange(rows["start"], rows["start"] + rows["n"],
+                                      device=self.device) % cap
+                    storage.set(at, TensorDict(rows["data"], batch_size=[rows["n"]]))
+        self.transitions.writer.load_state_dict(chunks[-1]["writer"])
+        self.obs_written, self.transitions_written = last["obs"], last["transitions"]
+
     def load_state_dict(self, sd: dict) -> None:
+        if sd.get("format") == 3:  # one chunk that holds every row (rows_since(None))
+            self.load_chunks([sd])
+            return
         if sd["obs_capacity"] != self.obs_capacity or sd["capacity"] != self.capacity:
             raise ValueError("replay buffer capacity changed since the checkpoint")
         stored = (sd.get("transitions") or {}).get("data", {})
@@ -297,15 +339,21 @@ class ObsOnceReplay:
                     storage.set(torch.arange(data["n"], device=self.device), td)
             self.transitions.writer.load_state_dict(sd["writer"])
         self.obs_written = sd["obs_written"]
+        # the writer's count of every transition written (its cursor is this mod capacity)
+        self.transitions_written = int(sd.get("writer", {}).get("_write_count",
+                                                                len(self.transitions)))
         for feature in self.features.values():
             feature.valid[:] = False
 
 
-def _filled(storage, n: int) -> dict | None:
-    if n == 0:
+def _rows(storage, start: int, stop: int, capacity: int) -> dict | None:
+    """Rows ``start..stop`` (global indices) of a ring of ``capacity``, at most its last
+    ``capacity``, gathered (a copy)."""
+    start = max(start, stop - capacity)
+    if stop <= start:
         return None
-    # gathered (a copy): torch.save would write the whole storage behind a view
-    return {"n": n, "data": storage.get(torch.arange(n, device=storage.device)).to_dict()}
+    at = torch.arange(start, stop, device=storage.device) % capacity
+    return {"start": start, "n": stop - start, "data": storage.get(at).to_dict()}
 
 
 class _ObsFeature:

@@ -44,6 +44,85 @@ def reason(e: BaseException) -> str:
     return text if len(text) <= 120 else text[:117] + "..."
 
 
+class BufferChunks:
+    """A replay saved in chunks: ``checkpoints/buffer/<frames>.pt``, each holding the rows
+    the replay received since the chunk before it (``ObsOnceReplay.rows_since``).
+
+    A checkpoint writes one chunk, then ``last.pt``, so a run killed at any moment keeps
+    the chunks that rebuild the replay of its last checkpoint, and a checkpoint costs the
+    rows collected since the one before, not the whole replay. A chunk is deleted once the
+    rings have overwritten all its rows as of the previous checkpoint (``prev.pt``'s replay
+    does not need it either).
+    """
+
+    def __init__(self, ckpt_dir: Path):
+        self.dir = Path(ckpt_dir) / "buffer"
+        self.written: list[tuple[Path, dict]] = []  # (file, the marks it ends at), in order
+        self.marks: dict | None = None  # where the last chunk ended; None: nothing saved
+
+    def files(self) -> list[tuple[int, Path]]:
+        """The chunk files on disk, by the frame count they were written at."""
+        if not self.dir.exists():
+            return []
+        return sorted((int(f.stem), f) for f in self.dir.glob("*.pt") if f.stem.isdigit())
+
+    def save(self, buffer, frames: int) -> None:
+        chunk = buffer.rows_since(self.marks)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        path = self.dir / f"{frames:012d}.pt"
+        atomic_torch_save({"frames": frames, "chunk": chunk}, path)
+        before = self.marks
+        self.written.append((path, chunk["to"]))
+        self.marks = chunk["to"]
+        if before is not None:
+            self._drop_overwritten(buffer, before)
+
+    def _drop_overwritten(self, buffer, marks: dict) -> None:
+        """Delete the oldest chunks whose rows are all overwritten in the replay at ``marks``."""
+        while len(self.written) > 1:
+            path, to = self.written[0]
+            if (to["obs"] > marks["obs"] - buffer.obs_capacity
+                    or to["transitions"] > marks["transitions"] - buffer.capacity):
+                break
+            path.unlink(missing_ok=True)
+            self.written.pop(0)
+
+    def load(self, buffer, frames: int) -> str | None:
+        """Rebuild ``buffer`` as it was at the checkpoint of ``frames``; chunks written after
+        that checkpoint are deleted. Returns why it could not (the buffer is then empty and
+        every chunk deleted), or None."""
+        kept = []
+        for at, path in self.files():
+            if at > frames:  # written after this checkpoint (a resume from prev.pt)
+                path.unlink(missing_ok=True)
+            else:
+                kept.append((at, path))
+        if not kept or kept[-1][0] != frames:
+            why = (f"no chunk in {self.dir} was saved with the checkpoint's {frames} frames"
+                   if kept else f"{self.dir} holds no chunk")
+            self.clear()
+            return why
+        try:
+            chunks = [torch.load(path, weights_only=True, mmap=True)["chunk"]
+                      for _, path in kept]
+            buffer.load_chunks(chunks)
+        except Exception as e:  # noqa: BLE001 (any unreadable chunk means the same)
+            buffer.clear()
+            self.clear()
+            return f"a chunk in {self.dir} is unreadable or does not fit ({reason(e)})"
+        self.written = [(path, c["to"]) for (_, path), c in zip(kept, chunks, strict=True)]
+        self.marks = chunks[-1]["to"]
+        return None
+
+    def clear(self) -> None:
+        """Delete every chunk: the next save starts the chain again with every row."""
+        for _, path in self.files():
+            path.unlink(missing_ok=True)
+        if self.dir.exists() and not any(self.dir.iterdir()):
+            self.dir.rmdir()
+        self.written, self.marks = [], None
+
+
 CHECKPOINT_FIELDS = ("frames", "episodes", "updates", "rows", "wall_time", "torch_rng", "actor")
 
 

@@ -42,6 +42,7 @@ from emfac.progress import Progress
 from emfac.registry import ACTORS, LEARNERS
 from emfac.replay import ObsOnceReplay
 from emfac.run_files import (
+    BufferChunks,
     atomic_torch_save,
     atomic_write,
     has_checkpoint,
@@ -80,6 +81,7 @@ class Trainer:
         self.signals_received = 0
         # last.pt is moved to prev.pt on the next save only if it is known to be good
         self._last_is_good = False
+        self._chunks: BufferChunks | None = None  # the replay's chunk files, once a run dir is set
         self._loaded = None  # (state, path) read by resume_run, used by load_checkpoint
         self.resumed_at = None  # the frames of the checkpoint resume_run goes on from
         self.reference = None  # the rule-based defence on the same games (reference_eval)
@@ -161,6 +163,12 @@ class Trainer:
     def ckpt_dir(self) -> Path:
         return self.run_dir / "checkpoints"
 
+    @property
+    def buffer_chunks(self) -> BufferChunks:
+        if self._chunks is None or self._chunks.dir.parent != self.ckpt_dir:
+            self._chunks = BufferChunks(self.ckpt_dir)
+        return self._chunks
+
     def state_dict(self) -> dict:
         sd = {
             "format": CHECKPOINT_FORMAT,
@@ -179,9 +187,9 @@ class Trainer:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         save_buffer = self.cfg.checkpoint.save_buffer
         if self.learn and (save_buffer is True or (save_buffer == "stop" and stopping)):
-            # written first: last.pt only ever points at a complete buffer file
-            atomic_torch_save({"frames": self.frames, "buffer": self.buffer.state_dict()},
-                              self.ckpt_dir / "buffer.pt")
+            # written first: last.pt only ever points at complete chunks
+            self.buffer_chunks.save(self.buffer, self.frames)
+            (self.ckpt_dir / "buffer.pt").unlink(missing_ok=True)  # a whole one, now in chunks
         # the replaced last.pt stays as prev.pt: a damaged last.pt still leaves a checkpoint
         keep = self.ckpt_dir / "prev.pt" if self._last_is_good else None
         atomic_torch_save(self.state_dict(), self.ckpt_dir / "last.pt", keep=keep)
@@ -221,15 +229,20 @@ class Trainer:
         if self.learn:
             self.noise.load_state_dict(sd["noise"])
             if self.cfg.checkpoint.save_buffer:
-                self._load_buffer(path.parent / "buffer.pt")
+                self._load_buffer()
         # the games go on from a fresh, differently seeded reset
         self.env.set_seed(int(self.cfg.seed) + 7919 * (self.frames + 1))
 
-    def _load_buffer(self, bpath: Path) -> None:
-        """A missing, stale or unreadable buffer file only means an empty buffer that refills."""
+    def _load_buffer(self) -> None:
+        """The replay of the checkpoint: its chunks (``BufferChunks``), or a ``buffer.pt``
+        that holds it whole (written before the chunks). Missing, stale or unreadable, it
+        only means an empty buffer that refills."""
         refill = "the replay buffer starts empty and refills"
-        if not bpath.exists():
-            warn(f"{bpath} is missing; {refill}")
+        bpath = self.ckpt_dir / "buffer.pt"
+        if self.buffer_chunks.files() or not bpath.exists():
+            why = self.buffer_chunks.load(self.buffer, self.frames)
+            if why is not None:
+                warn(f"{why}; {refill}")
             return
         try:
             b = torch.load(bpath, weights_only=True, map_location=self.device)
@@ -246,6 +259,7 @@ class Trainer:
         except Exception as e:  # noqa: BLE001 (readable but not a buffer of these shapes)
             self.buffer.clear()
             warn(f"{bpath} is corrupt ({reason(e)}); {refill}")
+            return
 
     @property
     def columns(self) -> list[str]:

@@ -97,7 +97,7 @@ eval:
 
 checkpoint:
   every_frames: 20000
-  save_buffer: true          # false: on resume the buffer starts empty and refills; stop: written only when a signal stops the run
+  save_buffer: true          # the replay in chunks, each checkpoint the rows since the one before; false: on resume the buffer starts empty and refills; stop: a chunk only when a signal stops the run
 
 logger:
   backend: csv               # csv | wandb (TorchRL loggers)

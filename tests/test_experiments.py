@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from emfac.experiments import ExperimentError, make_config, run_experiment
+from emfac.run_files import BufferChunks
 
 
 @pytest.fixture(autouse=True)
@@ -100,14 +101,47 @@ def test_a_stopped_job_goes_on_from_its_checkpoint_and_buffer(tmp_path, monkeypa
     ckpt = runs / j.recipe / j.key / "checkpoints"
     stop = torch.load(ckpt / "last.pt", weights_only=True)["frames"]
     assert 128 <= stop < 320
-    assert torch.load(ckpt / "buffer.pt", weights_only=True)["frames"] == stop
+    assert BufferChunks(ckpt).files()[-1][0] == stop  # the replay's chunk of that checkpoint
     assert stopped_at(j, tmp_path).startswith(f"{stop} of 320 frames in its checkpoint")
     capsys.readouterr()
     result = run_job(j, str(runs), in_process=True)
     assert "refills" not in capsys.readouterr().err  # the stopped run's buffer was read back
     assert result["frames"] == 320 and result["resumed_at_frames"] == [stop]
     assert [r["frames"] for r in result["curve"]] == [64 * k for k in range(1, 6)]
-    assert not (ckpt / "buffer.pt").exists()  # a finished job's buffer is not kept
+    assert not BufferChunks(ckpt).files()  # a finished job's buffer is not kept
+
+
+def test_a_job_killed_outright_goes_on_with_the_replay_of_its_last_checkpoint(
+        tmp_path, monkeypatch, capsys):
+    """No signal reaches it (a machine that goes away): the chunks of the checkpoint it
+    reached rebuild its replay, so it refills nothing and makes the updates of a run that
+    was not stopped."""
+    from emfac import trainer as trainer_module
+    from emfac.experiments.learning import job
+    from emfac.experiments.runner import run_job
+
+    class Killed(Exception):
+        pass
+
+    j = job("itd3", 2, 0, "smoke", extra=("trainer.total_frames=320",))
+    runs = tmp_path / "runs"
+    start = trainer_module.start_run
+
+    def start_then_die(cfg):
+        t = start(cfg)
+        t.hooks["checkpoint"].append(lambda tr: (_ for _ in ()).throw(Killed())
+                                     if tr.frames >= 128 else None)
+        return t
+
+    monkeypatch.setattr(trainer_module, "start_run", start_then_die)
+    with pytest.raises(Killed):
+        run_job(j, str(runs), in_process=True)
+    monkeypatch.undo()
+    capsys.readouterr()
+    result = run_job(j, str(runs), in_process=True)
+    assert "refills" not in capsys.readouterr().err
+    unbroken = run_job(j, str(tmp_path / "unbroken"), in_process=True)
+    assert result["resumed_at_frames"] and result["updates"] == unbroken["updates"]
 
 
 def test_experiments_sharing_a_job_store_train_a_run_once(tmp_path):

@@ -123,6 +123,47 @@ def test_a_saved_buffer_holds_only_its_filled_part_and_round_trips(tmp_path):
                            buf.transitions._storage._storage["obs_index"][:n])
 
 
+def _same_rings(a, b) -> bool:
+    """Both replays' rings hold the same rows, position by position."""
+    for x, y in ((a.frames, b.frames), (a.transitions.storage, b.transitions.storage)):
+        if len(x) != len(y):
+            return False
+        tx, ty = x.get(torch.arange(len(x))), y.get(torch.arange(len(y)))
+        if not all(torch.equal(tx.get(k), ty.get(k)) for k in tx.keys(True, True)):
+            return False
+    return True
+
+
+def test_chunks_saved_at_each_checkpoint_rebuild_the_ring_and_a_gap_is_refused():
+    import pytest
+
+    _, batches = _batches(steps=8, k=6)
+    E = batches[0].shape[0]
+    capacity = 2 * E * 8  # wraps after two batches: later chunks overwrite earlier ones
+    buf = ObsOnceReplay(capacity, 64, steps_per_batch=8, n_agents=3)
+    chunks, marks = [], None
+    for b in batches:
+        buf.extend(b)
+        chunks.append(buf.rows_since(marks))
+        marks = chunks[-1]["to"]
+    assert chunks[1]["from"] == chunks[0]["to"] and chunks[1]["transitions"]["n"] == E * 8
+    for first in (0, 3):  # every chunk, or only those the ring has not overwritten yet
+        loaded = ObsOnceReplay(capacity, 64, steps_per_batch=8, n_agents=3)
+        loaded.load_chunks(chunks[first:])
+        assert (loaded.obs_written, loaded.transitions_written) == \
+            (buf.obs_written, buf.transitions_written)
+        assert _same_rings(loaded, buf)
+        _check(loaded.sample(256), _reference(batches[-2:]))
+        loaded.extend(batches[0])  # and it goes on writing where the saved one would have
+    buf.extend(batches[0])
+    assert _same_rings(loaded, buf)
+    with pytest.raises(ValueError, match="not where the one before ended"):
+        loaded.load_chunks([chunks[3], chunks[5]])
+    with pytest.raises(ValueError, match="still need"):  # chunk 4's rows are in the ring
+        loaded.load_chunks(chunks[5:])
+    assert len(loaded) == 0  # a refused chain leaves the rings empty
+
+
 # -- n-step returns --------------------------------------------------------------------------
 def _nstep_reference(reward, agent_done, agent_term, game_done, n, gamma):
     """Per (e, t, i), by loops: the window runs until n steps, the batch's end or the game's

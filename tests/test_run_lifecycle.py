@@ -20,6 +20,7 @@ from test_trainer_common import TINY, game  # noqa: F401
 
 from emfac.cli import main
 from emfac.recipes import compose
+from emfac.run_files import BufferChunks
 from emfac.trainer import start_run
 
 EMFAC = str(Path(sys.executable).parent / "emfac")
@@ -155,8 +156,10 @@ def test_a_corrupt_last_checkpoint_falls_back_to_the_previous_one(damage, capsys
     assert f"{d / 'last.pt'} is corrupt" in err
     assert f"resuming from the previous checkpoint {d / 'prev.pt'} (64 frames)" in err
     assert "Traceback" not in err
-    # the buffer belongs to the lost checkpoint: an empty one refills, and says so
-    assert "the replay buffer starts empty and refills" in err
+    # the replay is rebuilt as prev.pt had it: the chunks up to 64 frames, the one of the
+    # lost checkpoint (128) dropped and written again when the run gets there
+    assert "refills" not in err
+    assert [at for at, _ in BufferChunks(d).files()] == [64, 128, 192]
     frames = [int(r["frames"]) for r in rows(run)]
     assert frames == [32, 64, 96, 128, 160, 192]  # rows after prev.pt were rewritten
     # the damaged file was not kept as the previous checkpoint
@@ -189,22 +192,26 @@ def test_nothing_usable_left_is_one_line_and_exit_2(damage, capsys):
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_corrupt_buffer_means_a_refilled_buffer_and_a_warning(damage, capsys):
     run, d = _interrupted_run()
-    DAMAGE[damage](d / "buffer.pt")
+    DAMAGE[damage](d / "buffer" / f"{128:012d}.pt")
     assert main(["train", "--resume", str(run), "trainer.total_frames=256", "--json"]) == 0
     out, err = capsys.readouterr()
-    lines = [x for x in err.splitlines() if "buffer.pt" in x]
+    lines = [x for x in err.splitlines() if "replay buffer" in x]
     assert len(lines) == 1 and "Traceback" not in err
-    assert lines[0].startswith(f"emfac: warning: {d / 'buffer.pt'} is corrupt (")
+    assert lines[0].startswith(f"emfac: warning: a chunk in {d / 'buffer'} is unreadable")
     assert lines[0].endswith("; the replay buffer starts empty and refills")
     assert json.loads(out)["frames"] == 256
 
 
-def test_the_saved_buffer_holds_what_was_collected_not_the_capacity():
+def test_each_checkpoint_saves_the_rows_collected_since_the_one_before():
     trainer = start_run(compose("itd3_2v2", [*TINY, "trainer.buffer_size=100000"]))
     trainer.train()
     d = trainer.run_dir / "checkpoints"
+    chunks = BufferChunks(d).files()
+    assert [at for at, _ in chunks] == [64, 128]  # one chunk per checkpoint
+    second = torch.load(chunks[1][1], weights_only=True)["chunk"]
+    assert second["from"]["transitions"] == 64 and second["transitions"]["n"] == 64
     # 128 frames of 2 agents; the whole 1e5 ring would be about 35 MB
-    assert (d / "buffer.pt").stat().st_size < 200_000
+    assert sum(p.stat().st_size for _, p in chunks) < 200_000
     resumed = start_run(compose("itd3_2v2", [*TINY, "trainer.buffer_size=100000"]))
     resumed.run_dir = trainer.run_dir
     resumed.load_checkpoint()
@@ -220,6 +227,9 @@ def test_a_resumed_buffer_draws_what_the_saved_one_would():
     resumed = start_run(compose("itd3_2v2", small))
     resumed.run_dir = trainer.run_dir
     resumed.load_checkpoint()
+    # one chunk per 64 frames; those the ring overwrote before the previous checkpoint gone
+    assert [at for at, _ in BufferChunks(trainer.run_dir / "checkpoints").files()] \
+        == [256, 320, 384, 448, 512]
     a, b = trainer.buffer, resumed.buffer
     assert len(a) == len(b) == 200 and a.obs_written == b.obs_written > 200
     assert a.transitions._writer._cursor == b.transitions._writer._cursor != 0
@@ -229,6 +239,34 @@ def test_a_resumed_buffer_draws_what_the_saved_one_would():
     y = b.sample(64)
     for key in x.keys(True, True):
         assert torch.equal(x.get(key), y.get(key)), key
+
+
+def test_a_whole_buffer_file_of_a_run_from_before_the_chunks_still_resumes(capsys):
+    run, d = _interrupted_run()
+    trainer = start_run(compose("itd3_2v2", TINY + ["run.id=r"]))
+    trainer.run_dir = run
+    trainer.load_checkpoint()
+    buf, saved = trainer.buffer, len(trainer.buffer)
+
+    def filled(storage):  # the format-2 layout: the filled part of each ring
+        n = len(storage)
+        return {"n": n, "data": storage.get(torch.arange(n)).to_dict()}
+
+    torch.save({"frames": 128, "buffer": {
+        "format": 2, "obs_written": buf.obs_written, "obs_capacity": buf.obs_capacity,
+        "capacity": buf.capacity, "frames": filled(buf.frames),
+        "transitions": filled(buf.transitions.storage),
+        "writer": buf.transitions.writer.state_dict()}}, d / "buffer.pt")
+    BufferChunks(d).clear()
+    again = start_run(compose("itd3_2v2", TINY + ["run.id=r"]))
+    again.run_dir = run
+    again.load_checkpoint()
+    assert "refills" not in capsys.readouterr().err and len(again.buffer) == saved == 128
+    assert again.buffer.transitions_written == 128
+    again.save_checkpoint()  # its first chunk holds every row, and the whole file goes
+    assert not (d / "buffer.pt").exists()
+    (_, path), = BufferChunks(d).files()
+    assert torch.load(path, weights_only=True)["chunk"]["transitions"]["n"] == 128
 
 
 def test_resuming_to_fewer_frames_than_trained_is_refused(capsys):
@@ -351,7 +389,7 @@ def test_clean_removes_the_run_folders_and_keeps_the_results(tmp_path, capsys):
     run_experiment("main_results", args)
     store = tmp_path / "main" / "jobs"
     assert (store / "runs").exists()
-    assert not list((store / "runs").rglob("buffer.pt"))  # job runs are never resumed
+    assert not list((store / "runs").rglob("buffer*"))  # finished job runs are never resumed
     assert main(["clean", "--jobs", str(store), "--dry-run"]) == 0
     assert "would remove" in capsys.readouterr().out and (store / "runs").exists()
     assert main(["clean", "--jobs", str(store)]) == 0

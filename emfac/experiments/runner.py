@@ -11,9 +11,9 @@ Ray task (Ray starts itself on this machine, or joins a cluster through ``RAY_AD
 Ctrl-C (or SIGTERM) stops the workers; the results stored so far stay, so running the same
 command again trains only what is missing. A job's run lives in ``<store>/runs/<recipe>/<key>``,
 and a job whose run was stopped before it finished goes on from that run's last checkpoint
-(a long grid trains over several invocations). Its replay buffer is written only when a signal
-stops it (``checkpoint.save_buffer=stop``: about 290 MB at 10v10, too much for every checkpoint), so
-a run killed outright refills its buffer on resume; the result lists the frames it resumed at
+(a long grid trains over several invocations), its replay rebuilt from the chunks that each
+checkpoint wrote (``emfac.run_files.BufferChunks``), so a run killed outright loses only what
+it did after its last checkpoint. The result lists the frames it resumed at
 (``resumed_at_frames``). ``clean_store`` (``emfac clean``) removes the runs' folders.
 """
 
@@ -99,14 +99,15 @@ def run_job(job: Job, runs_root: str, in_process: bool = False) -> dict:
         shutil.rmtree(run_dir, ignore_errors=True)  # stopped before its first checkpoint
         trainer = start_run(compose(job.recipe, [
             *job.overrides, f"run.root={runs_root}", f"run.id={job.key}",
-            "trainer.progress=false", "checkpoint.save_buffer=stop"]))
+            "trainer.progress=false"]))
     prov = provenance()  # the code that trains it: the tree may change while it runs
     if in_process:
         with stop_on_signals(trainer):
             summary = trainer.train(resume=resume)
     else:
         summary = trainer.train(resume=resume)
-    (ckpt / "buffer.pt").unlink(missing_ok=True)  # finished: never resumed
+    trainer.buffer_chunks.clear()  # finished: never resumed
+    (ckpt / "buffer.pt").unlink(missing_ok=True)
     config = training_config(job.recipe, job.overrides)  # cfg without where it ran
     result = _result(summary, job, config, prov, Path(runs_root).parent)
     if resumed_at:
