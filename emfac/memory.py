@@ -51,9 +51,12 @@ def parameter_bytes(module: torch.nn.Module) -> int:
     return 4 * sum(p.numel() * p.element_size() for p in module.parameters())
 
 
-def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None) -> None:
+def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None,
+               chunk_frames: int = 0) -> None:
     """RecipeError when the replay at capacity, the networks and :data:`HEADROOM` exceed
-    ``available`` (None: not checked).
+    ``available`` (None: not checked). ``chunk_frames``: the most frames a checkpoint's
+    chunk of the replay gathers at once (``checkpoint.every_frames``; the whole buffer when
+    one chunk may hold it), a copy held while it is written.
 
     >>> from omegaconf import OmegaConf
     >>> cfg = OmegaConf.create({"recipe": "emfac_100v100", "trainer": {"buffer_size": 100000,
@@ -67,19 +70,23 @@ def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None
     """
     if available is None:
         return
-    needed = replay_bytes + network_bytes + HEADROOM
+    t = cfg.trainer
+    per_frame = replay_bytes / int(t.buffer_size)
+    chunk = min(int(t.buffer_size), int(chunk_frames)) * per_frame
+    needed = replay_bytes + chunk + network_bytes + HEADROOM
     if needed <= available:
         return
-    t = cfg.trainer
-    room = available - network_bytes - HEADROOM
-    fitting = max(0, math.floor(int(t.buffer_size) * room / replay_bytes / 1000) * 1000)
+    room = (available - network_bytes - HEADROOM) / per_frame  # frames of replay and chunk
+    frames = room - chunk_frames if room >= 2 * chunk_frames else room / 2
+    fitting = max(0, math.floor(frames / 1000) * 1000)
     fixes = [f"trainer.buffer_size={fitting}"] if fitting > 0 else []
     if str(t.replay_obs_dtype) == "float32":
         fixes.append("trainer.replay_obs_dtype=float16 (about half the replay)")
     fix = (" or ".join(fixes) + " fits") if fixes else "no buffer size fits"
     raise RecipeError(
         f"recipe {cfg.recipe!r}: the replay of trainer.buffer_size={t.buffer_size} frames "
-        f"({fmt_bytes(replay_bytes)}), the networks ({fmt_bytes(network_bytes)}) and "
+        f"({fmt_bytes(replay_bytes)}), its checkpoint chunk ({fmt_bytes(chunk)}), the "
+        f"networks ({fmt_bytes(network_bytes)}) and "
         f"{fmt_bytes(HEADROOM)} for the rest need {fmt_bytes(needed)}; "
         f"{fmt_bytes(available)} is free; {fix}")
 
