@@ -163,6 +163,8 @@ def test_the_statistics_are_the_interquartile_mean_and_the_probability_of_improv
     by_hand = np.mean([(a > b) + 0.5 * (a == b) for a in x for b in y])
     assert stats.improvement("x>y", x, y)[0] == pytest.approx(by_hand)
     assert stats.improvement("x>y", [0.5], y) is None
+    # two a side: four pairs one way would give a one-point interval; no P below three
+    assert stats.improvement("x>y", [0.8, 0.9], [0.1, 0.2]) is None
 
 
 def test_each_distinct_resample_once_gives_rliables_own_estimates():

@@ -205,7 +205,9 @@ def _sensitivity_rows(groups, stats, budget, scale=SWEEP_SCALE) -> list[list]:
                             for p in sorted([*dims, own])),
                   "; ".join(f"{p[0]:g}: {_p_cell(ps[p])}" for p in dims) or "-",
                   ("fails (separated at " + ", ".join(moved) + ")") if moved else
-                  "holds (no dimension separated from the recipe's)" if dims else "not trained",
+                  "not trained" if not dims else
+                  "too few runs" if any(ps[p] is None for p in dims) else
+                  "holds (no dimension separated from the recipe's)",
                   "-"])
     for k, claim, want in ((0.0, "k = 0 poor", "behind"),
                            (1.0, "a very high k slightly worse", "behind")):

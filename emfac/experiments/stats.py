@@ -27,6 +27,9 @@ def _per_distinct_resample(fn):
     return call
 
 
+MIN_RUNS = 3  # runs a side for P(X > Y) and its verdict
+
+
 class Stats:
     """rliable's interval estimates with one seeded generator per named group."""
 
@@ -60,8 +63,13 @@ class Stats:
         return self._estimate(name, x, lambda s: np.array([self.metrics.aggregate_iqm(s)]))
 
     def improvement(self, name: str, xs, ys) -> tuple[float, tuple[float, float]] | None:
-        """P(X > Y) over pairs of runs, with its interval; None below two runs each."""
-        if len(xs) < 2 or len(ys) < 2:
+        """P(X > Y) over pairs of runs, with its interval; None below :data:`MIN_RUNS` each.
+
+        With two runs a side the interval says nothing: all four pairs fall one way by
+        chance once in six (under exchangeable runs), and every resample then gives the same
+        P, an interval of one point. With three a side, 8 of 9 pairs one way is what takes the
+        interval off 0.5."""
+        if len(xs) < MIN_RUNS or len(ys) < MIN_RUNS:
             return None
         x, y = (np.asarray(v, dtype=float)[:, None] for v in (xs, ys))
         return self._estimate(name, (x, y), self.metrics.probability_of_improvement)

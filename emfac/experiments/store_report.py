@@ -37,7 +37,7 @@ from .levers import LEVERS, OBSERVATIONS
 from .registry import ExperimentError, experiment
 from .report import pyplot, save_png, write_csv, write_markdown
 from .scaling import plot_scaling, scaling_block
-from .stats import Stats, verdict
+from .stats import MIN_RUNS, Stats, verdict
 from .store_reading import CONTROLS, fill_blocks, read_store, rows_of
 from .store_tables import (
     ABLATION_NAMES,
@@ -178,7 +178,7 @@ def ablation_block(groups, stats, budget, scale=20) -> str:
     for x, y in PAPER_ORDERINGS:
         p = stats.improvement(f"{budget}/{scale}/{x}>{y}", at[x], at[y])
         holds = {"ahead": "holds", "behind": "reversed", "not separated": "not separated",
-                 "-": f"too few runs ({len(at[x])} and {len(at[y])}; 2 each needed)"}[verdict(p)]
+                 "-": f"too few runs ({len(at[x])} and {len(at[y])}; {MIN_RUNS} each needed)"}[verdict(p)]
         orders.append([f"{ABLATION_NAMES[x]} > {ABLATION_NAMES[y]}", _p_cell(p), holds])
     return (_table(["variant", "paper (mean ± std over its seeds)", "runs",
                     "success IQM [95% CI]", "success mean ± std"], lines)
