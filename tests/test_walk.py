@@ -42,13 +42,17 @@ def _row(key, success, seed):
 
 
 def test_the_table_sets_each_step_against_the_one_before():
-    steps = walk_jobs("emfac", 5, [0, 1], "local")
+    steps = walk_jobs("emfac", 5, [0, 1, 2], "local")
     rows = [_row(js[s].key, v, s) for (k, (_, js)), vs in
-            zip(enumerate(steps), ([0.30, 0.32], [0.60, 0.62]))
+            zip(enumerate(steps), ([0.30, 0.32, 0.31], [0.60, 0.62, 0.61]))
             for s, v in enumerate(vs)]
     table = walk_block(rows, Stats(200), "local")
     line = next(x for x in table.splitlines() if x.startswith("| 1 |"))
-    assert "| 0.610 ± 0.010 |" in line and "| +0.300 |" in line and line.endswith("ahead |")
+    assert "| 0.610 ± 0.008 |" in line and "| +0.300 |" in line and line.endswith("ahead |")
+    # two seeds a step: the difference, but no P and no verdict (stats.MIN_RUNS)
+    two = walk_block([r for r in rows if r["seed"] < 2], Stats(200), "local")
+    line = next(x for x in two.splitlines() if x.startswith("| 1 |"))
+    assert "| +0.300 |" in line and line.endswith("| - | - |")
     assert "not trained" in next(x for x in table.splitlines() if x.startswith("| 2 |"))
     assert "the defaults' networks (algo.share_params, algo.type_input), +0.300" in table
     # a walk step is the walk's, not a lever of the levers table
