@@ -309,6 +309,10 @@ class ObsOnceReplay:
             if before is not None and chunk["from"] != before["to"]:
                 raise ValueError(f"a replay chunk begins at {chunk['from']}, not where the "
                                  f"one before ended ({before['to']})")
+            stored = (chunk["transitions"] or {}).get("data", {})
+            if self.store_acting and stored and "acting" not in stored.get("defenders", {}):
+                raise ValueError("the buffer was saved without the done-agent flag")
+        for chunk in chunks:
             for storage, rows, cap in ((self.frames, chunk["frames"], self.obs_capacity),
                                        (self.transitions.storage, chunk["transitions"],
                                         self.capacity)):
@@ -320,24 +324,24 @@ class ObsOnceReplay:
         self.obs_written, self.transitions_written = last["obs"], last["transitions"]
 
     def load_state_dict(self, sd: dict) -> None:
-        if sd.get("format") == 3:  # one chunk that holds every row (rows_since(None))
+        """A whole replay: one chunk (:meth:`state_dict`), or the files written before the
+        chunks (format 2: each ring's filled positions from 0; format 1: whole storages)."""
+        fmt = sd.get("format", 1)
+        if fmt == 2:  # position p is row p: one chunk that starts at global index 0
+            # the writer's count of every transition written (its cursor is this mod capacity)
+            filled = (sd["transitions"] or {}).get("n", 0)
+            written = {"obs": sd["obs_written"],
+                       "transitions": int(sd["writer"].get("_write_count", filled))}
+            sd = {**sd, "from": {"obs": 0, "transitions": 0}, "to": written,
+                  **{k: None if sd[k] is None else {"start": 0, **sd[k]}
+                     for k in ("frames", "transitions")}}
+        if fmt != 1:
             self.load_chunks([sd])
             return
         if sd["obs_capacity"] != self.obs_capacity or sd["capacity"] != self.capacity:
             raise ValueError("replay buffer capacity changed since the checkpoint")
-        stored = (sd.get("transitions") or {}).get("data", {})
-        if self.store_acting and stored and "acting" not in stored.get("defenders", {}):
-            raise ValueError("the buffer was saved without the done-agent flag")
-        if sd.get("format", 1) == 1:  # whole storages, as written before format 2
-            self.frames.load_state_dict(sd["frames"])
-            self.transitions.load_state_dict(sd["transitions"])
-        else:
-            for storage, data in ((self.frames, sd["frames"]),
-                                  (self.transitions.storage, sd["transitions"])):
-                if data is not None:
-                    td = TensorDict(data["data"], batch_size=[data["n"]])
-                    storage.set(torch.arange(data["n"], device=self.device), td)
-            self.transitions.writer.load_state_dict(sd["writer"])
+        self.frames.load_state_dict(sd["frames"])
+        self.transitions.load_state_dict(sd["transitions"])
         self.obs_written = sd["obs_written"]
         # the writer's count of every transition written (its cursor is this mod capacity)
         self.transitions_written = int(sd.get("writer", {}).get("_write_count",

@@ -162,6 +162,11 @@ def test_chunks_saved_at_each_checkpoint_rebuild_the_ring_and_a_gap_is_refused()
     with pytest.raises(ValueError, match="still need"):  # chunk 4's rows are in the ring
         loaded.load_chunks(chunks[5:])
     assert len(loaded) == 0  # a refused chain leaves the rings empty
+    # a replay that keeps the done-agent flag refuses chunks saved without it, before writing
+    acting = ObsOnceReplay(capacity, 64, steps_per_batch=8, n_agents=3, store_acting=True)
+    with pytest.raises(ValueError, match="without the done-agent flag"):
+        acting.load_chunks(chunks[3:])
+    assert len(acting) == 0 and acting.obs_written == 0
 
 
 # -- n-step returns --------------------------------------------------------------------------
