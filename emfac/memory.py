@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from emfac.errors import RecipeError
 
@@ -51,12 +52,21 @@ def parameter_bytes(module: torch.nn.Module) -> int:
     return 4 * sum(p.numel() * p.element_size() for p in module.parameters())
 
 
-def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None,
-               chunk_frames: int = 0) -> None:
-    """RecipeError when the replay at capacity, the networks and :data:`HEADROOM` exceed
-    ``available`` (None: not checked). ``chunk_frames``: the most frames a checkpoint's
-    chunk of the replay gathers at once (``checkpoint.every_frames``; the whole buffer when
-    one chunk may hold it), a copy held while it is written.
+def chunk_frames(cfg) -> int:
+    """The most frames a checkpoint's chunk of the replay copies at once: the frames between
+    two checkpoints (``checkpoint.every_frames``), the whole buffer when one chunk may hold
+    it (``checkpoint.save_buffer=stop``, or no periodic checkpoint), none without chunks."""
+    save = OmegaConf.select(cfg, "checkpoint.save_buffer", default=False)
+    every = OmegaConf.select(cfg, "checkpoint.every_frames", default=0)
+    if not save:
+        return 0
+    return int(every) if save is True and every else int(cfg.trainer.buffer_size)
+
+
+def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None) -> None:
+    """RecipeError when the replay at capacity, the copy a checkpoint's chunk of it holds
+    while it is written (:func:`chunk_frames`), the networks and :data:`HEADROOM` exceed
+    ``available`` (None: not checked).
 
     >>> from omegaconf import OmegaConf
     >>> cfg = OmegaConf.create({"recipe": "emfac_100v100", "trainer": {"buffer_size": 100000,
@@ -72,12 +82,13 @@ def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None
         return
     t = cfg.trainer
     per_frame = replay_bytes / int(t.buffer_size)
-    chunk = min(int(t.buffer_size), int(chunk_frames)) * per_frame
+    chunked = chunk_frames(cfg)
+    chunk = min(int(t.buffer_size), chunked) * per_frame
     needed = replay_bytes + chunk + network_bytes + HEADROOM
     if needed <= available:
         return
     room = (available - network_bytes - HEADROOM) / per_frame  # frames of replay and chunk
-    frames = room - chunk_frames if room >= 2 * chunk_frames else room / 2
+    frames = room - chunked if room >= 2 * chunked else room / 2
     fitting = max(0, math.floor(frames / 1000) * 1000)
     fixes = [f"trainer.buffer_size={fitting}"] if fitting > 0 else []
     if str(t.replay_obs_dtype) == "float32":
@@ -91,4 +102,5 @@ def check_fits(cfg, replay_bytes: int, network_bytes: int, available: int | None
         f"{fmt_bytes(available)} is free; {fix}")
 
 
-__all__ = ["HEADROOM", "available_bytes", "check_fits", "fmt_bytes", "parameter_bytes"]
+__all__ = ["HEADROOM", "available_bytes", "check_fits", "chunk_frames", "fmt_bytes",
+           "parameter_bytes"]

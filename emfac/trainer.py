@@ -116,13 +116,9 @@ class Trainer:
             obs_dtype=OBS_DTYPES[cfg.trainer.replay_obs_dtype])
         # before the replay's first write allocates its rings
         frame = self.env.fake_tensordict().reshape(-1)[0]
-        ckpt = cfg.checkpoint
-        chunk_frames = 0 if not ckpt.save_buffer else (
-            int(ckpt.every_frames) if ckpt.save_buffer is True and ckpt.every_frames
-            else int(cfg.trainer.buffer_size))
         check_fits(cfg, self.buffer.bytes_at_capacity(frame, self.learner.obs_feature_bytes),
                    parameter_bytes(self.learner) + parameter_bytes(self.actor),
-                   available_bytes(self.device), chunk_frames)
+                   available_bytes(self.device))
         self.learner.attach_replay(self.buffer)
         self.noise = self._exploration_noise(info)
         labeler = [self.learner.labeler] if self.learner.labeler is not None else []
