@@ -6,14 +6,22 @@ import argparse
 
 import torch
 
-from . import algo_bench, env_bench, inference_bench, scale_bench, td3_floor, train_bench
+from . import (
+    algo_bench,
+    compile_bench,
+    env_bench,
+    inference_bench,
+    scale_bench,
+    td3_floor,
+    train_bench,
+)
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--batches", default="1,64,256")
-    parser.add_argument("--only", choices=["env", "train", "floor", "algos", "inference", "scale"], default=None)
+    parser.add_argument("--only", choices=["env", "train", "floor", "algos", "inference", "scale", "compile"], default=None)
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: torch's choice, the machine's cores)")
     args = parser.parse_args(argv)
@@ -39,6 +47,9 @@ def main(argv=None) -> None:
         # the cost model: FLOPs, ms and the share of the matmul peak per update against n,
         # and f_att's fused pair kernels against eager (one thread)
         scale_bench.main(["--scales", "5", "20", "50", "--pairs", "50"])
+    if args.only in (None, "compile"):
+        # the update with its losses under torch.compile beside eager (one thread)
+        compile_bench.main([])
     if args.device == "cpu" and torch.cuda.is_available():
         print("(a GPU is present: rerun with --device cuda --batches 256,1024,4096)")
 

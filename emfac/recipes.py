@@ -34,6 +34,8 @@ from emfac.options import SECTIONS, defaults
 
 PRECISIONS = ("float32", "bfloat16")
 """The values of ``trainer.precision`` (emfac/precision.py runs them)."""
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
+"""The values of ``trainer.compile`` besides null: ``torch.compile``'s modes (emfac/compiled.py)."""
 REPLAY_OBS_DTYPES = ("float32", "float16")
 """The values of ``trainer.replay_obs_dtype``: how the replay stores observations."""
 
@@ -347,6 +349,8 @@ def validate(cfg: DictConfig) -> None:
          "trainer.updates_per_batch must be an integer >= 0")
     need(t.precision in PRECISIONS, f"trainer.precision must be one of "
          f"{', '.join(PRECISIONS)}, got {t.precision!r}")
+    need(t.compile is None or t.compile in COMPILE_MODES, f"trainer.compile must be null or "
+         f"one of {', '.join(COMPILE_MODES)}, got {t.compile!r}")
     need(t.replay_obs_dtype in REPLAY_OBS_DTYPES, f"trainer.replay_obs_dtype must be one "
          f"of {', '.join(REPLAY_OBS_DTYPES)}, got {t.replay_obs_dtype!r}")
     need(isinstance(t.n_step, int) and t.n_step >= 1,

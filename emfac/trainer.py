@@ -32,6 +32,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.modules import AdditiveGaussianModule
 
+from emfac.compiled import check_compile
 from emfac.envs import env_entry, env_info, make_env
 from emfac.errors import CheckpointError, CheckpointMismatch, RecipeError
 from emfac.evaluate import evaluate, outcome_keys
@@ -88,6 +89,7 @@ class Trainer:
         self.device = torch.device(cfg.trainer.device)
         try:
             self.precision = resolve_precision(str(cfg.trainer.precision), self.device)
+            check_compile(cfg.trainer.compile, self.device)
         except ValueError as e:
             raise RecipeError(f"recipe {cfg.recipe!r}: {e}") from None
         # the config written beside the run says what ran (float32 where bfloat16 fell back)

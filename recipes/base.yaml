@@ -86,6 +86,9 @@ trainer:
                              # optimiser state, losses and output layers stay float32;
                              # emfac/precision.py); bfloat16 falls back to float32 with one line
                              # on a machine without native bfloat16 matmuls
+  compile: null              # null | default | reduce-overhead | max-autotune: the critic and
+                             # actor losses with their backward under torch.compile in that
+                             # mode (reduce-overhead: CUDA graphs on a GPU; emfac/compiled.py)
   progress: true
 
 eval:

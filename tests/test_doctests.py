@@ -13,7 +13,8 @@ MODULES = ["perimeter_defense.planner", "perimeter_defense.env", "perimeter_defe
            "emfac.modules.attention", "emfac.modules.high_level_action", "benchmarks.peer_eval",
            "emfac.trainer", "emfac.learners.base", "emfac.learners.hatd3", "emfac.learners.emfac",
            "emfac.learners.dagger", "emfac.losses.td3", "emfac.replay",
-           "emfac.modules.exploration", "emfac.modules.borrowed", "emfac.memory"]
+           "emfac.modules.exploration", "emfac.modules.borrowed", "emfac.memory",
+           "emfac.compiled"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 from torchrl.objectives import SoftUpdate
 
+from emfac.compiled import compiled_losses
 from emfac.errors import RecipeError
 from emfac.registry import LOSSES
 
@@ -56,6 +57,13 @@ def gradient_step(loss: torch.Tensor, optimizer, params, max_grad_norm=None) -> 
 def clip_gradients(params, max_grad_norm=None) -> None:
     if max_grad_norm:
         torch.nn.utils.clip_grad_norm_(params, float(max_grad_norm))
+
+
+def make_loss(cfg, actor, qvalue, action_spec):
+    """The recipe's ``algo.loss`` (an :class:`emfac.losses.OffPolicyLoss`), its two losses
+    compiled when ``trainer.compile`` names a mode (emfac/compiled.py)."""
+    loss = LOSSES.get_or_raise(cfg.algo.loss)(actor, qvalue, action_spec, cfg)
+    return compiled_losses(loss, cfg.trainer.compile)
 
 
 def check_choice(cfg, key: str, allowed) -> str:
@@ -134,7 +142,7 @@ class OffPolicyLearner(Learner):
         # the critic's parameters live in the loss (TorchRL's functional copies); its input
         # builder holds none, so the learner keeps that alone
         self.critic_input = qvalue[0]
-        self.loss = LOSSES.get_or_raise(cfg.algo.loss)(actor, qvalue, info["action_spec"], cfg)
+        self.loss = make_loss(cfg, actor, qvalue, info["action_spec"])
         self.loss_module = self.loss.module  # registered: its parameters are this learner's
         self.target_updater = SoftUpdate(self.loss.module, tau=float(cfg.trainer.tau))
         self.actor_opt = make_optimizer(self.loss.actor_params, cfg.trainer.actor_lr)
@@ -164,4 +172,4 @@ class OffPolicyLearner(Learner):
 
 
 __all__ = ["Learner", "OffPolicyLearner", "check_choice", "clip_gradients", "gradient_step",
-           "make_optimizer"]
+           "make_loss", "make_optimizer"]

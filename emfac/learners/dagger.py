@@ -13,8 +13,7 @@ runs it before the actor acts) and ``replay_keys`` makes the replay keep it.
 """
 from __future__ import annotations
 
-from emfac.learners.base import Learner, check_choice, gradient_step, make_optimizer
-from emfac.registry import LOSSES
+from emfac.learners.base import Learner, check_choice, gradient_step, make_loss, make_optimizer
 
 
 class DAggerLearner(Learner):
@@ -22,7 +21,7 @@ class DAggerLearner(Learner):
         super().__init__(info, cfg)
         check_choice(cfg, "loss", ("imitation",))
         self.max_grad_norm = cfg.trainer.max_grad_norm
-        self.loss = LOSSES.get_or_raise(cfg.algo.loss)(actor, None, info["action_spec"], cfg)
+        self.loss = make_loss(cfg, actor, None, info["action_spec"])
         self.loss_module = self.loss.module
         self.labeler, self.replay_keys = self.loss.labeler, self.loss.replay_keys
         self.actor_opt = make_optimizer(self.loss.actor_params, cfg.trainer.actor_lr)
