@@ -11,6 +11,7 @@ from . import (
     compile_bench,
     env_bench,
     inference_bench,
+    live_rows_bench,
     scale_bench,
     td3_floor,
     train_bench,
@@ -21,7 +22,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--batches", default="1,64,256")
-    parser.add_argument("--only", choices=["env", "train", "floor", "algos", "inference", "scale", "compile"], default=None)
+    parser.add_argument("--only", choices=["env", "train", "floor", "algos", "inference", "scale", "compile", "live_rows"], default=None)
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: torch's choice, the machine's cores)")
     args = parser.parse_args(argv)
@@ -50,6 +51,9 @@ def main(argv=None) -> None:
     if args.only in (None, "compile"):
         # the update with its losses under torch.compile beside eager (one thread)
         compile_bench.main([])
+    if args.only in (None, "live_rows"):
+        # the masked update on every row beside the rows the done mask keeps (one thread)
+        live_rows_bench.main([])
     if args.device == "cpu" and torch.cuda.is_available():
         print("(a GPU is present: rerun with --device cuda --batches 256,1024,4096)")
 

@@ -363,6 +363,13 @@ def validate(cfg: DictConfig) -> None:
          f"trainer.agent_rows must be null or a multiple of env.n_defenders ({n}) from {n} "
          f"to the {most} (frame, agent) rows a minibatch holds (trainer.batch_size="
          f"{t.batch_size} x {n}), got {rows!r}")
+    need(isinstance(t.live_rows, bool), f"trainer.live_rows must be true or false, got "
+         f"{t.live_rows!r}")
+    need(not t.live_rows or cfg.algo.mask_done_agents, "trainer.live_rows=true runs the "
+         "rows that the done mask keeps, and algo.mask_done_agents=false keeps every row; set "
+         "algo.mask_done_agents=true or leave trainer.live_rows=false")
+    need(not (t.live_rows and rows is not None), "trainer.live_rows=true and "
+         "trainer.agent_rows both choose the rows; set one of them")
     E = cfg.env.num_envs
     need(isinstance(E, int) and E >= 1, f"env.num_envs must be a positive integer, got {E!r}")
     need(t.frames_per_batch % E == 0,

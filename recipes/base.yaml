@@ -69,6 +69,8 @@ trainer:
   agent_rows: null           # null: every agent of every sampled frame enters the critic and
                              # actor losses; R: R (frame, agent) rows, R / n frames per agent
                              # (a multiple of n, at most batch_size x n; docs/trainer.md)
+  live_rows: false           # true (with algo.mask_done_agents): the critic heads run on the
+                             # rows the done mask keeps only; the same losses, less work
   buffer_size: 100000
   replay_obs_dtype: float32  # float32 | float16: the replay's stored observations (returned as
                              # float32; float16 halves the replay, emfac/replay.py)

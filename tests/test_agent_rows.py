@@ -120,3 +120,64 @@ def test_an_impossible_agent_rows_is_one_line_and_exit_2(rows, says, tmp_path, c
 def test_a_learner_whose_update_reads_every_row_refuses_agent_rows(recipe, extra):
     with pytest.raises(RecipeError, match="trainer.agent_rows=6 is not taken"):
         Trainer(compose(recipe, [*TINY, "trainer.agent_rows=6", *extra]))
+
+
+def _with_dropped_rows(td, seed=0):
+    """``td`` whose done-agent mask drops about 40 % of each agent's rows, none of them all."""
+    g = torch.Generator().manual_seed(seed)
+    keep = torch.rand(td.batch_size[0], N, 1, generator=g) > 0.4
+    keep[0] = True  # every agent keeps a row
+    keep[-1] = False  # and drops one: the live rows are fewer than the frames
+    td.set(ACTING_KEY, keep)
+    return td
+
+
+@pytest.mark.parametrize("recipe", ["itd3_3v3", "emfac_3v3", "mtmfac_3v3", "matd3_3v3"])
+def test_the_live_rows_loss_is_the_masked_every_row_loss(recipe):
+    """The heads on the rows the mask keeps give the masked every-row losses, TD targets and
+    critic gradients of the same weights and minibatch."""
+    tr = _filled(recipe, ["algo.mask_done_agents=true", "trainer.live_rows=true"])
+    m = tr.learner.loss.module
+    td = _with_dropped_rows(tr.buffer.sample())
+    tr.learner.critic_input.prepare(td)
+    rows = m.live_rows_of(td)
+    keep = td.get(ACTING_KEY).squeeze(-1)
+    assert rows.shape == (int(keep.sum(0).max()), N) and rows.shape[0] < FRAMES
+    for j in range(N):  # every kept frame of agent j, then padding it drops
+        kept = keep[:, j].nonzero().squeeze(-1)
+        assert torch.equal(rows[:len(kept), j], kept)
+        assert not keep[rows[len(kept):, j], j].any()
+    params = list(m.qvalue_network_params.values(True, True))
+    out = {}
+    for live in (True, False):
+        m.live_rows = live
+        torch.manual_seed(3)
+        loss, meta = m.value_loss(td)
+        torch.manual_seed(4)
+        actor, _ = m.actor_loss(td)
+        out[live] = (loss, torch.autograd.grad(loss, params), actor, meta["target_value"])
+    (loss, grads, actor, target), (ref, ref_grads, ref_actor, ref_target) = out[True], out[False]
+    torch.testing.assert_close(loss, ref)
+    torch.testing.assert_close(actor, ref_actor)
+    torch.testing.assert_close(target, take_rows(ref_target, rows))
+    for g, r in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, r)
+
+
+@pytest.mark.parametrize("extra, says", [
+    (["trainer.live_rows=true"], "algo.mask_done_agents=false keeps every row"),
+    (["trainer.live_rows=true", "algo.mask_done_agents=true", "trainer.agent_rows=6"],
+     "both choose the rows"),
+])
+def test_live_rows_without_a_mask_or_with_agent_rows_is_one_line_and_exit_2(
+        extra, says, tmp_path, capsys):
+    assert main(["train", "itd3_3v3", *TINY, *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_learner_whose_update_reads_every_row_refuses_live_rows():
+    with pytest.raises(RecipeError, match="trainer.live_rows=True is not taken"):
+        Trainer(compose("hatd3_3v3", [*TINY, "trainer.live_rows=true",
+                                      "algo.mask_done_agents=true"]))

@@ -191,12 +191,12 @@ def provenance() -> dict:
 
 # where a run lives (its folder, its device), what it prints, and in what order it does the
 # same arithmetic (the twin critics in one vmap or one after the other, f_att's pairs eager or
-# in compiled kernels, the losses eager or compiled: equal within float rounding, as on
-# another CPU):
+# in compiled kernels, the losses eager or compiled, the masked rows run or skipped: equal
+# within float rounding, as on another CPU):
 # no effect on what it trains. (A job runs on one torch thread, set outside its config, so an
 # added run must say trainer.num_threads=1.)
 _PLACE_KEYS = ("run.", "trainer.progress", "checkpoint.save_buffer", "trainer.num_threads",
-               "trainer.device", "trainer.compile", "algo.vmap_critics", "algo.emfac.pair_kernels")
+               "trainer.device", "trainer.compile", "trainer.live_rows", "algo.vmap_critics", "algo.emfac.pair_kernels")
 
 
 def config_difference(job: Job, run_cfg: dict) -> dict:

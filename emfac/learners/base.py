@@ -84,7 +84,8 @@ class Learner(nn.Module):
     metric_keys: tuple = ()
     needs_one_step: bool = False
     obs_feature_bytes: int = 0  # float32 bytes per stored observation it asks the replay for
-    agent_rows_losses: tuple = ()  # the algo.loss values whose update takes trainer.agent_rows
+    # the algo.loss values whose update takes trainer.agent_rows and trainer.live_rows
+    agent_rows_losses: tuple = ()
 
     def __init__(self, info: dict, cfg):
         super().__init__()
@@ -94,13 +95,15 @@ class Learner(nn.Module):
         self.optimizers: dict = {}
         # rows of defenders done when they acted enter no loss; the replay keeps the flag
         self.store_acting = bool(cfg.algo.mask_done_agents)
-        rows = cfg.trainer.agent_rows
-        if rows is not None and cfg.algo.loss not in self.agent_rows_losses:
-            takes = (f"algo.loss={' or '.join(self.agent_rows_losses)}"
-                     if self.agent_rows_losses else "none")
-            raise RecipeError(f"recipe {cfg.recipe!r}: trainer.agent_rows={rows} is not taken "
-                              f"by the {cfg.algo.name} learner with algo.loss={cfg.algo.loss} "
-                              f"(it takes {takes}); leave trainer.agent_rows=null")
+        for key, value, off in (("agent_rows", cfg.trainer.agent_rows, None),
+                                ("live_rows", cfg.trainer.live_rows, False)):
+            if value != off and cfg.algo.loss not in self.agent_rows_losses:
+                takes = (f"algo.loss={' or '.join(self.agent_rows_losses)}"
+                         if self.agent_rows_losses else "none")
+                raise RecipeError(
+                    f"recipe {cfg.recipe!r}: trainer.{key}={value} is not taken by the "
+                    f"{cfg.algo.name} learner with algo.loss={cfg.algo.loss} (it takes "
+                    f"{takes}); leave trainer.{key}={'null' if off is None else 'false'}")
 
     def attach_replay(self, replay) -> None:
         """Called once with the trainer's replay; nothing to do by default."""

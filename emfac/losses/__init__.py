@@ -127,7 +127,8 @@ def td3_loss(actor, qvalue, action_spec, cfg, cls=None) -> OffPolicyLoss:
     cls = cls or TwinCriticTD3Loss
     a = cfg.algo
     # the stock loss has no agent rows (the learner refuses trainer.agent_rows with it)
-    rows = {"agent_rows": cfg.trainer.agent_rows} if cls is TwinCriticTD3Loss else {}
+    rows = ({"agent_rows": cfg.trainer.agent_rows, "live_rows": cfg.trainer.live_rows}
+            if cls is TwinCriticTD3Loss else {})
     loss = cls(
         with_critic_context(actor, qvalue), qvalue, action_spec=action_spec, num_qvalue_nets=a.num_qvalue_nets,
         policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function=a.loss_function,

@@ -82,6 +82,9 @@ class TwinCriticTD3Loss(LossModule):
             distinct frames of the minibatch and runs the critic heads on those rows only
             (:meth:`draw_rows`). The critic-input builder still sees whole frames, so an
             input that reads the other agents (the mean field, the attention) is unchanged.
+        live_rows: with ``loss_mask_key`` set and no ``agent_rows``, the critic heads run on
+            the rows that the mask keeps (:meth:`live_rows_of`) instead of every row: the
+            same losses and gradients, within float rounding, for less work.
 
     ``set_keys`` takes ``action``, ``state_action_value``, ``reward``, ``done`` and
     ``terminated``; ``loss_mask_key`` (TorchRL's) names a boolean entry whose ``False`` rows
@@ -109,10 +112,11 @@ class TwinCriticTD3Loss(LossModule):
     def __init__(self, actor_network: TensorDictModuleBase, qvalue_network, *, action_spec,
                  policy_noise: float, noise_clip: float, num_qvalue_nets: int = 2,
                  loss_function: str = "l2", deactivate_vmap: bool = False,
-                 agent_rows: int | None = None):
+                 agent_rows: int | None = None, live_rows: bool = False):
         super().__init__()
         self.deactivate_vmap = bool(deactivate_vmap)
         self.agent_rows = None if agent_rows is None else int(agent_rows)
+        self.live_rows = bool(live_rows)
         self.convert_to_functional(actor_network, "actor_network", create_target_params=True)
         self.convert_to_functional(qvalue_network, "qvalue_network", num_qvalue_nets,
                                    create_target_params=True)
@@ -175,9 +179,10 @@ class TwinCriticTD3Loss(LossModule):
     def draw_rows(self, td) -> torch.Tensor | None:
         """``(R / n, n)`` frame indices into ``td``'s batch ``(B,)``: column ``j`` holds the
         ``R / n`` distinct frames whose agent-``j`` rows enter the loss (``agent_rows=R``), drawn
-        uniformly without replacement; ``None`` without ``agent_rows`` (every row)."""
+        uniformly without replacement; without ``agent_rows``, :meth:`live_rows_of` when
+        ``live_rows`` is set, else ``None`` (every row)."""
         if self.agent_rows is None:
-            return None
+            return self.live_rows_of(td) if self.live_rows else None
         n = td.get(self.tensor_keys.action).shape[-2]
         frames = td.batch_size[0]
         per_agent = self.agent_rows // n
@@ -186,6 +191,26 @@ class TwinCriticTD3Loss(LossModule):
                              f"of at most the minibatch's {frames} frames each (batch "
                              f"{tuple(td.batch_size)})")
         return torch.rand(frames, n, device=td.device).argsort(0)[:per_agent]
+
+    def live_rows_of(self, td) -> torch.Tensor | None:
+        """``(L, n)`` frame indices into ``td``'s batch ``(B,)``: column ``j`` holds, in
+        order, the frames whose agent-``j`` row the mask (``loss_mask_key``) keeps, then
+        frames whose row it drops, up to ``L``, the most rows it keeps of any agent. The
+        padding is masked in the loss as it was in the full batch, so the loss is the
+        every-row loss over fewer rows. ``None`` (every row) without a mask, or when some
+        agent is live in every frame. Reads one count back from the device: the rows'
+        number depends on the data."""
+        key = self.loss_mask_key
+        mask = None if key is None else td.get(key, default=None)
+        if mask is None or td.batch_dims != 1:
+            return None
+        while mask.ndim > 2 and mask.shape[-1] == 1:
+            mask = mask.squeeze(-1)
+        live = int(mask.sum(0).max())
+        if live == mask.shape[0]:
+            return None
+        # a stable sort of "dropped" puts every agent's kept frames first, in frame order
+        return (~mask).to(torch.uint8).argsort(dim=0, stable=True)[:max(live, 1)]
 
     def twin_values(self, td, params, rows: torch.Tensor | None = None) -> torch.Tensor:
         """``(num_qvalue_nets, *B, ...)`` state-action values of ``td`` under ``params``;
