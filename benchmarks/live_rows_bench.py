@@ -13,7 +13,8 @@ actor step alike). The row says what share of the rows the
 heads ran on (the most live rows of any agent, over the minibatch's frames: the padding of
 ``TwinCriticTD3Loss.live_rows_of``) beside the share the mask keeps. Random actions end the
 games by breaches more than a trained defence does, so a run's share differs.
-``--write-docs`` draws the ``<!-- bench:live_rows -->`` block of docs/performance.md.
+The replay holds 4 096 frames, which is what the rollout fills. ``--write-docs`` draws the
+``<!-- bench:live_rows -->`` block of docs/performance.md.
 """
 from __future__ import annotations
 
@@ -38,7 +39,8 @@ RECORD = ROOT / "results" / "bench" / "live_rows.json"
 def measure(n: int, case: str, steps: int, rounds: int) -> dict:
     algo, extra = CASES[case]
     cfg = compose(f"{algo}_{n}v{n}", ["trainer.progress=false", "trainer.num_threads=1",
-                                      "env.num_envs=8", "algo.mask_done_agents=true",
+                                      "env.num_envs=8", "trainer.buffer_size=4096",
+                                      "algo.mask_done_agents=true",
                                       "trainer.live_rows=true", *extra])
     tr = Trainer(cfg)
     with torch.no_grad():
