@@ -4,15 +4,16 @@
 :class:`emfac.losses.OffPolicyLoss` in ``torch.compile(fn, mode=<mode>)``: the forward through
 the critic input, the target actor, the twin critics and the TD target, and through
 AOTAutograd its backward, become one graph each (no graph break on torch 2.13 with
-TensorDict 0.15, for every critic input; ``tests/test_compiled.py`` checks that the compiled
-update equals the eager one). The optimiser steps stay eager: Adam is fused already. On a GPU
+TensorDict 0.15, for the centralised, mean-field and EMFAC critic inputs;
+``tests/test_compiled.py`` checks that, and that the compiled update equals the eager one).
+With ``trainer.live_rows`` the loss reads a row count back and breaks its graph there. The optimiser steps stay eager: Adam is fused already. On a GPU
 ``reduce-overhead`` replays each graph as a CUDA graph, TorchRL's sota ``td3`` ``cudagraphs``
-flag and LeanRL's ``CudaGraphModule`` in one mode; on this project's CPU the compiled losses
-run within about 10 % of eager (docs/performance.md, *Compiled losses*), so the default is
-eager (null).
+flag and LeanRL's ``CudaGraphModule`` in one mode. On this project's CPU the compiled losses
+pay on small updates only (docs/performance.md, *Compiled losses*), so the default is eager
+(null).
 
-The first update of each shape compiles (20-60 s on one CPU core; inductor caches the code
-on disk for later processes), and so does the first after E_a and f_att freeze.
+The first update of each shape compiles (tens of seconds on one CPU core; inductor caches
+the code on disk for later processes), and so does the first after E_a and f_att freeze.
 
 >>> import torch
 >>> from emfac.compiled import check_compile
