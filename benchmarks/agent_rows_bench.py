@@ -21,18 +21,16 @@ import logging
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
 
 from .scale_bench import (
     CASES,
     ROOT,
-    fill_docs_block,
     filled_trainer,
-    machine,
+    keep_record,
     machine_line,
-    save_record,
+    record_arguments,
 )
 
 RECORD = ROOT / "results" / "bench" / "agent_rows.json"
@@ -87,12 +85,7 @@ def run(scales=(20, 50), cases=("itd3", "emfac", "emfac_frozen"), fractions=(0.5
                 print(f"{n:>4} {case:<13} {r['precision']:<8} rows {r['rows_share']:.2f} "
                       f"{r['ms']:8.1f} ms  {r['speedup']:.2f}x", flush=True)
     torch.set_num_threads(threads)
-    record = {"command": command, "rows": rows, "machine": machine()}
-    if record_path:
-        save_record(record, record_path)
-    if docs:
-        fill_docs_block("agent_rows", docs_block(record))
-    return record
+    return keep_record(rows, command, record_path, "agent_rows" if docs else None, docs_block)
 
 
 def main(argv=None):
@@ -102,9 +95,7 @@ def main(argv=None):
                    choices=list(CASES))
     p.add_argument("--fractions", type=float, nargs="+", default=[0.5, 0.25])
     p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--record", type=Path, default=None, help=f"write the numbers here ({RECORD})")
-    p.add_argument("--write-docs", action="store_true",
-                   help="draw the docs block from this run's record")
+    record_arguments(p, RECORD)
     argv = sys.argv[1:] if argv is None else list(argv)
     a = p.parse_args(argv)
     command = " ".join(["python -m benchmarks.agent_rows_bench", *argv])

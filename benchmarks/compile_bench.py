@@ -18,7 +18,6 @@ import logging
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
 
@@ -27,11 +26,10 @@ from emfac.trainer import Trainer
 from .scale_bench import (
     CASES,
     ROOT,
-    fill_docs_block,
     filled_trainer,
-    machine,
+    keep_record,
     machine_line,
-    save_record,
+    record_arguments,
 )
 
 RECORD = ROOT / "results" / "bench" / "compile.json"
@@ -104,12 +102,7 @@ def run(cases=DEFAULT_CASES, mode: str = "default", rounds: int = 6, record_path
               f"compiled {r['compiled_ms']:8.1f} ms: {r['speedup']:.2f}x "
               f"(compiled in {r['compile_s']:.0f} s)", flush=True)
     torch.set_num_threads(threads)
-    record = {"command": command, "rows": rows, "machine": machine()}
-    if record_path:
-        save_record(record, record_path)
-    if docs:
-        fill_docs_block("compile", docs_block(record))
-    return record
+    return keep_record(rows, command, record_path, "compile" if docs else None, docs_block)
 
 
 def main(argv=None):
@@ -118,9 +111,7 @@ def main(argv=None):
                    help="case:n:precision, the case one of benchmarks.scale_bench.CASES")
     p.add_argument("--mode", default="default", help="torch.compile's mode")
     p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--record", type=Path, default=None, help=f"write the numbers here ({RECORD})")
-    p.add_argument("--write-docs", action="store_true",
-                   help="draw the docs block from this run's record")
+    record_arguments(p, RECORD)
     argv = sys.argv[1:] if argv is None else list(argv)
     a = p.parse_args(argv)
     command = " ".join(["python -m benchmarks.compile_bench", *argv])

@@ -17,18 +17,16 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from pathlib import Path
 
 import torch
 
 from .algo_bench import interleaved_updates_per_s
 from .scale_bench import (
     ROOT,
-    fill_docs_block,
     filled_trainer,
-    machine,
+    keep_record,
     machine_line,
-    save_record,
+    record_arguments,
 )
 
 RECORD = ROOT / "results" / "bench" / "frozen_cache.json"
@@ -67,12 +65,7 @@ def run(scales=(20, 50), algos=("emfac_wo_emf", "emfac"), rounds: int = 6, recor
             print(f"{n:>4} {algo:<14} {r['precision']:<8} scored {r['scored_ms']:8.1f} ms, "
                   f"cached {r['cached_ms']:8.1f} ms: {r['speedup']:.2f}x", flush=True)
     torch.set_num_threads(threads)
-    record = {"command": command, "rows": rows, "machine": machine()}
-    if record_path:
-        save_record(record, record_path)
-    if docs:
-        fill_docs_block("frozen_cache", docs_block(record))
-    return record
+    return keep_record(rows, command, record_path, "frozen_cache" if docs else None, docs_block)
 
 
 def main(argv=None):
@@ -80,9 +73,7 @@ def main(argv=None):
     p.add_argument("--scales", type=int, nargs="+", default=[20, 50])
     p.add_argument("--algos", nargs="+", default=["emfac_wo_emf", "emfac"])
     p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--record", type=Path, default=None, help=f"write the numbers here ({RECORD})")
-    p.add_argument("--write-docs", action="store_true",
-                   help="draw the docs block from this run's record")
+    record_arguments(p, RECORD)
     argv = sys.argv[1:] if argv is None else list(argv)
     a = p.parse_args(argv)
     command = " ".join(["python -m benchmarks.frozen_cache_bench", *argv])

@@ -23,7 +23,6 @@ import logging
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
 
@@ -31,7 +30,13 @@ from emfac.recipes import compose
 from emfac.replay import ACTING_KEY
 from emfac.trainer import Trainer
 
-from .scale_bench import CASES, ROOT, fill_docs_block, machine, machine_line, save_record
+from .scale_bench import (
+    CASES,
+    ROOT,
+    keep_record,
+    machine_line,
+    record_arguments,
+)
 
 RECORD = ROOT / "results" / "bench" / "live_rows.json"
 
@@ -97,12 +102,7 @@ def run(scales=(20, 50), cases=("itd3", "emfac_frozen"), steps: int = 120, round
                   f"heads run {r['heads_share']:.2f}: every row {r['every_ms']:8.1f} ms, "
                   f"live rows {r['live_ms']:8.1f} ms: {r['speedup']:.2f}x", flush=True)
     torch.set_num_threads(threads)
-    record = {"command": command, "rows": rows, "machine": machine()}
-    if record_path:
-        save_record(record, record_path)
-    if docs:
-        fill_docs_block("live_rows", docs_block(record))
-    return record
+    return keep_record(rows, command, record_path, "live_rows" if docs else None, docs_block)
 
 
 def main(argv=None):
@@ -111,9 +111,7 @@ def main(argv=None):
     p.add_argument("--cases", nargs="+", default=["itd3", "emfac_frozen"])
     p.add_argument("--steps", type=int, default=120)
     p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--record", type=Path, default=None, help=f"write the numbers here ({RECORD})")
-    p.add_argument("--write-docs", action="store_true",
-                   help="draw the docs block from this run's record")
+    record_arguments(p, RECORD)
     argv = sys.argv[1:] if argv is None else list(argv)
     a = p.parse_args(argv)
     command = " ".join(["python -m benchmarks.live_rows_bench", *argv])

@@ -254,6 +254,27 @@ def save_record(record: dict, path) -> None:
     atomic_write(Path(path), json.dumps(record, indent=1) + "\n")
 
 
+def keep_record(rows: list, command: str, record_path=None, docs: str | None = None,
+                docs_block=None) -> dict:
+    """A benchmark's record: its ``rows`` with ``command`` and the machine, written to
+    ``record_path`` when given, and with ``docs`` (a block name) its ``docs_block(record)``
+    drawn into docs/performance.md."""
+    record = {"command": command, "rows": rows, "machine": machine()}
+    if record_path:
+        save_record(record, record_path)
+    if docs:
+        fill_docs_block(docs, docs_block(record))
+    return record
+
+
+def record_arguments(parser, default_path: Path) -> None:
+    """``--record`` and ``--write-docs``, the arguments every benchmark with a docs block has."""
+    parser.add_argument("--record", type=Path, default=None,
+                        help=f"write the numbers here ({default_path})")
+    parser.add_argument("--write-docs", action="store_true",
+                        help="draw the docs block from this run's record")
+
+
 def machine_line(record: dict) -> str:
     """The command, the machine and the commit a record was measured with, for a docs block."""
     m = record["machine"]
