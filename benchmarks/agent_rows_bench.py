@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
-import sys
 import time
 
 import torch
@@ -30,6 +29,7 @@ from .scale_bench import (
     filled_trainer,
     keep_record,
     machine_line,
+    parse_with_command,
     record_arguments,
 )
 
@@ -96,9 +96,7 @@ def main(argv=None):
     p.add_argument("--fractions", type=float, nargs="+", default=[0.5, 0.25])
     p.add_argument("--rounds", type=int, default=6)
     record_arguments(p, RECORD)
-    argv = sys.argv[1:] if argv is None else list(argv)
-    a = p.parse_args(argv)
-    command = " ".join(["python -m benchmarks.agent_rows_bench", *argv])
+    a, command = parse_with_command(p, argv, "benchmarks.agent_rows_bench")
     return run(a.scales, a.cases, a.fractions, a.rounds, a.record, a.write_docs, command)
 
 

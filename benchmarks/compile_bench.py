@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
-import sys
 import time
 
 import torch
@@ -29,6 +28,7 @@ from .scale_bench import (
     filled_trainer,
     keep_record,
     machine_line,
+    parse_with_command,
     record_arguments,
 )
 
@@ -112,9 +112,7 @@ def main(argv=None):
     p.add_argument("--mode", default="default", help="torch.compile's mode")
     p.add_argument("--rounds", type=int, default=6)
     record_arguments(p, RECORD)
-    argv = sys.argv[1:] if argv is None else list(argv)
-    a = p.parse_args(argv)
-    command = " ".join(["python -m benchmarks.compile_bench", *argv])
+    a, command = parse_with_command(p, argv, "benchmarks.compile_bench")
     return run(a.cases, a.mode, a.rounds, a.record, a.write_docs, command)
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 
 import torch
 
@@ -26,6 +25,7 @@ from .scale_bench import (
     filled_trainer,
     keep_record,
     machine_line,
+    parse_with_command,
     record_arguments,
 )
 
@@ -74,9 +74,7 @@ def main(argv=None):
     p.add_argument("--algos", nargs="+", default=["emfac_wo_emf", "emfac"])
     p.add_argument("--rounds", type=int, default=6)
     record_arguments(p, RECORD)
-    argv = sys.argv[1:] if argv is None else list(argv)
-    a = p.parse_args(argv)
-    command = " ".join(["python -m benchmarks.frozen_cache_bench", *argv])
+    a, command = parse_with_command(p, argv, "benchmarks.frozen_cache_bench")
     return run(a.scales, a.algos, a.rounds, a.record, a.write_docs, command)
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
-import sys
 import time
 
 import torch
@@ -35,6 +34,7 @@ from .scale_bench import (
     ROOT,
     keep_record,
     machine_line,
+    parse_with_command,
     record_arguments,
 )
 
@@ -112,9 +112,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=120)
     p.add_argument("--rounds", type=int, default=6)
     record_arguments(p, RECORD)
-    argv = sys.argv[1:] if argv is None else list(argv)
-    a = p.parse_args(argv)
-    command = " ".join(["python -m benchmarks.live_rows_bench", *argv])
+    a, command = parse_with_command(p, argv, "benchmarks.live_rows_bench")
     return run(a.scales, a.cases, a.steps, a.rounds, a.record, a.write_docs, command)
 
 

@@ -275,6 +275,13 @@ def record_arguments(parser, default_path: Path) -> None:
                         help="draw the docs block from this run's record")
 
 
+def parse_with_command(parser, argv, module: str):
+    """``parser``'s arguments from ``argv`` (``sys.argv[1:]`` when None), and the command line
+    that a record states: ``python -m <module> <argv>``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return parser.parse_args(argv), " ".join([f"python -m {module}", *argv])
+
+
 def machine_line(record: dict) -> str:
     """The command, the machine and the commit a record was measured with, for a docs block."""
     m = record["machine"]
@@ -341,9 +348,7 @@ def main(argv=None):
     p.add_argument("--record", type=Path, default=None, help=f"write the numbers here ({RECORD})")
     p.add_argument("--write-docs", action="store_true",
                    help="draw the docs block and figure from this run's record")
-    argv = sys.argv[1:] if argv is None else list(argv)
-    a = p.parse_args(argv)
-    command = " ".join(["python -m benchmarks.scale_bench", *argv])
+    a, command = parse_with_command(p, argv, "benchmarks.scale_bench")
     return run(a.scales, a.cases, a.precision, a.updates, a.pairs, a.record, a.write_docs,
                command)
 

@@ -6,9 +6,10 @@ the critic input, the target actor, the twin critics and the TD target, and thro
 AOTAutograd its backward, become one graph each (no graph break on torch 2.13 with
 TensorDict 0.15, for the centralised, mean-field and EMFAC critic inputs;
 ``tests/test_compiled.py`` checks that, and that the compiled update equals the eager one).
-With ``trainer.live_rows`` the loss reads a row count back and breaks its graph there. The optimiser steps stay eager: Adam is fused already. On a GPU
-``reduce-overhead`` replays each graph as a CUDA graph, TorchRL's sota ``td3`` ``cudagraphs``
-flag and LeanRL's ``CudaGraphModule`` in one mode. On this project's CPU the compiled losses
+With ``trainer.live_rows`` the loss reads a row count back and breaks its graph there. The
+optimiser steps stay eager: Adam is fused already. On a GPU ``reduce-overhead`` replays each
+graph as a CUDA graph, TorchRL's sota ``td3`` ``cudagraphs`` flag and LeanRL's
+``CudaGraphModule`` in one mode. On this project's CPU the compiled losses
 pay on small updates only (docs/performance.md, *Compiled losses*), so the default is eager
 (null).
 

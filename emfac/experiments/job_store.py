@@ -196,7 +196,8 @@ def provenance() -> dict:
 # no effect on what it trains. (A job runs on one torch thread, set outside its config, so an
 # added run must say trainer.num_threads=1.)
 _PLACE_KEYS = ("run.", "trainer.progress", "checkpoint.save_buffer", "trainer.num_threads",
-               "trainer.device", "trainer.compile", "trainer.live_rows", "algo.vmap_critics", "algo.emfac.pair_kernels")
+               "trainer.device", "trainer.compile", "trainer.live_rows", "algo.vmap_critics",
+               "algo.emfac.pair_kernels")
 
 
 def config_difference(job: Job, run_cfg: dict) -> dict:

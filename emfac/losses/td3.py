@@ -200,8 +200,7 @@ class TwinCriticTD3Loss(LossModule):
         every-row loss over fewer rows. ``None`` (every row) without a mask, or when some
         agent is live in every frame. Reads one count back from the device: the rows'
         number depends on the data."""
-        key = self.loss_mask_key
-        mask = None if key is None else td.get(key, default=None)
+        mask = self.loss_mask(td)
         if mask is None or td.batch_dims != 1:
             return None
         while mask.ndim > 2 and mask.shape[-1] == 1:
@@ -244,10 +243,14 @@ class TwinCriticTD3Loss(LossModule):
         keys += [self.value_estimator.tensor_keys.steps_to_next_obs, self.loss_mask_key]
         return agent_rows_of(td, rows, [key for key in keys if key is not None])
 
+    def loss_mask(self, td) -> torch.Tensor | None:
+        """``td``'s ``loss_mask_key`` entry (``True``: the row enters the losses), or None."""
+        key = self.loss_mask_key
+        return None if key is None else td.get(key, default=None)
+
     def masked_mean(self, loss: torch.Tensor, td) -> torch.Tensor:
         """The mean of ``loss`` over the rows that ``loss_mask_key`` keeps (all without one)."""
-        key = self.loss_mask_key
-        mask = None if key is None else td.get(key, default=None)
+        mask = self.loss_mask(td)
         if mask is None:
             return loss.mean()
         while mask.ndim > loss.ndim and mask.shape[-1] == 1:
